@@ -1,0 +1,55 @@
+"""muscle_jax: a differentiable JAX simulator of muscle–tendon contraction with contraction
+history, after Ettema & Meijer's classic Hill (H), modified Hill (MH) and exponential decay (ED)
+models.
+
+Importing muscle_jax turns on JAX's 64-bit mode (``jax_enable_x64``): fitting needs float64, and
+float32 stays selectable per call (``simulate(..., dtype=jnp.float32)``).
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from muscle_jax.errors import MuscleJaxError, ParameterError, ProtocolError  # noqa: E402
+from muscle_jax.models import MODELS, Model, Params  # noqa: E402
+from muscle_jax.params import builtin_names, load_params, save_params  # noqa: E402
+from muscle_jax.protocols import (  # noqa: E402
+    Protocol,
+    Ramp,
+    isokinetic,
+    isometric,
+    isometric_reference,
+    make_protocol,
+    paper_ramps,
+    stack,
+    stretch_shortening,
+)
+from muscle_jax.simulate import DEFAULT_DT, Trace, simulate  # noqa: E402
+from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep  # noqa: E402
+
+__all__ = [
+    "DEFAULT_DT",
+    "MODELS",
+    "Model",
+    "MuscleJaxError",
+    "ParameterError",
+    "Params",
+    "Protocol",
+    "ProtocolError",
+    "Ramp",
+    "SweepRow",
+    "Trace",
+    "builtin_names",
+    "isokinetic",
+    "isokinetic_sweep",
+    "isometric",
+    "isometric_reference",
+    "load_params",
+    "make_protocol",
+    "paper_ramps",
+    "save_params",
+    "simulate",
+    "stack",
+    "stretch_shortening",
+    "sweep",
+]

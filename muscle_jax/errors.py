@@ -1,0 +1,13 @@
+"""The exceptions muscle_jax raises for bad input. All derive from :class:`MuscleJaxError`."""
+
+
+class MuscleJaxError(ValueError):
+    """Base class: the input given to muscle_jax is not usable; the message says why and where."""
+
+
+class ParameterError(MuscleJaxError):
+    """A parameter set or parameter file is invalid (unknown or missing names, bad values)."""
+
+
+class ProtocolError(MuscleJaxError):
+    """A protocol (length and stimulation traces, or their builders' options) is invalid."""

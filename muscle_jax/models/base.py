@@ -1,0 +1,140 @@
+"""What the three models share: parameters, state, the implicit CE step and the observed outputs.
+
+A model is a pair of pure functions, ``init(params, l_m, S) -> state`` and
+``step(params, state, l_m, S, dt, iterations) -> state``, over immutable pytrees, plus
+``history_force`` for the outputs. Each step:
+
+1. advances the active state ``Q`` (:mod:`muscle_jax.activation`);
+2. solves the force balance of CE and SEE at the end of the step for the CE length change ``dl``
+   (backward Euler): ``F_ce(dl) = F_see(l_m - l_ce - dl)``. The explicit update is unstable
+   wherever the CE is stiff against the SEE (low ``Q`` in H and MH, always in ED), so every model
+   takes the implicit step, solved by :func:`muscle_jax.numerics.solve_increasing`;
+3. updates the model's history state with the solved ``dl``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from muscle_jax.activation import activation_step, active_state
+from muscle_jax.elements import Muscle, pee_force, see_force, see_length
+from muscle_jax.numerics import solve_increasing
+
+#: Largest CE speed one step may take (``l_oce``/s): the bracket of the implicit step. Far above
+#: any physiological speed; reached only when the CE is pulled out of a relaxing muscle.
+V_BOUND = 50.0
+
+
+class Params(NamedTuple):
+    """A model's full parameter set: the element and activation constants, and its history ones."""
+
+    muscle: Muscle
+    history: Any
+
+
+class State(NamedTuple):
+    """The state carried from step to step.
+
+    Attributes:
+      q: normalised activation in ``[0, 1]`` (``Q = Q_min + (1 - Q_min) q``).
+      l_ce: CE length (mm).
+      dl: CE length change over the last step (mm); ``dl / dt`` is the CE velocity.
+      history: the model's history state (empty for H).
+    """
+
+    q: jnp.ndarray
+    l_ce: jnp.ndarray
+    dl: jnp.ndarray
+    history: Any
+
+
+class Outputs(NamedTuple):
+    """What one sample of a trace holds, in lab units (see :class:`muscle_jax.simulate.Trace`)."""
+
+    Q: jnp.ndarray
+    l_ce: jnp.ndarray
+    v_ce: jnp.ndarray
+    F_see: jnp.ndarray
+    F_pee: jnp.ndarray
+    F: jnp.ndarray
+    F_history: jnp.ndarray
+    history: Any
+
+
+class Model(NamedTuple):
+    """A model: its name, its pure functions and the type of its history constants."""
+
+    name: str
+    constants: type
+    init: Callable[..., State]
+    step: Callable[..., State]
+    history_force: Callable[..., jnp.ndarray]
+
+
+def force_tolerance(m: Muscle, like):
+    """Force residual (N) at which the CE–SEE balance counts as solved: ``1000 eps F_o``, with
+    ``eps`` the machine epsilon of the working dtype (about 3e-12 N in float64, 1.4 mN in
+    float32)."""
+    return 1e3 * jnp.finfo(jnp.result_type(like)).eps * m.F_o
+
+
+def rest_length(p: Params, l_m, Q, active_force):
+    """CE length of a muscle held isometric at MTC length ``l_m`` with active state ``Q`` and no
+    history: ``active_force(Q, l_ce) = F_see(l_m - l_ce)``, the consistent initial state (mm)."""
+    m = p.muscle
+    hi = l_m - m.l_osee
+    lo = l_m - see_length(m, 2.0 * m.F_o)
+
+    def residual(l_ce):
+        return active_force(Q, l_ce) - see_force(m, l_m - l_ce)
+
+    return solve_increasing(residual, hi, lo, hi, 60, force_tolerance(m, l_m))
+
+
+def initial_state(p: Params, l_m, active_force, history) -> State:
+    """Passive (``Q = Q_min``), isometric, no history: activation starts from rest at t = 0."""
+    m = p.muscle
+    q = jnp.zeros_like(l_m)
+    Q = active_state(m, q)
+    l_ce = rest_length(p, l_m, Q, active_force)
+    return State(q=q, l_ce=l_ce, dl=jnp.zeros_like(l_ce), history=history)
+
+
+def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force):
+    """Steps 1 and 2 above: the new ``q``, ``Q`` and the solved CE length change ``dl`` (mm).
+
+    ``ce_force(Q, dl)`` is the model's CE force (N) at the end of a step of length change ``dl``.
+    """
+    m = p.muscle
+    q = activation_step(m, state.q, S, dt)
+    Q = active_state(m, q)
+
+    def residual(dl):
+        return ce_force(Q, dl) - see_force(m, l_m - state.l_ce - dl)
+
+    bound = V_BOUND * m.l_oce * dt
+    dl = solve_increasing(residual, state.dl, -bound, bound, iterations, force_tolerance(m, l_m))
+    return q, Q, dl
+
+
+def observe(model: Model, p: Params, state: State, l_m, dt) -> Outputs:
+    """The outputs of a state: forces (N), CE velocity (mm/s), active state, history force (N)."""
+    m = p.muscle
+    Q = active_state(m, state.q)
+    F_see = see_force(m, l_m - state.l_ce)
+    F_pee = pee_force(m, l_m)
+    v_ce = state.dl / dt
+    F_history = m.F_o * model.history_force(p, state, Q, v_ce / m.l_oce)
+    return Outputs(
+        Q=Q,
+        l_ce=state.l_ce,
+        v_ce=v_ce,
+        F_see=F_see,
+        F_pee=F_pee,
+        F=F_see + F_pee,
+        F_history=F_history,
+        history=state.history,
+    )

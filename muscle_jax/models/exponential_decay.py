@@ -1,0 +1,52 @@
+"""Exponential decay model (ED): ``F_ce = Q F_i(l_ce) + F_o dF_ed``, Eq 8, with no force–velocity
+curve at all.
+
+The instantaneous stiffness of the history term, ``Q**2 xi K(0) F_o / l_oce``, makes an explicit
+update unstable; the implicit step solves ``Q F_i(l_ce + dl) + F_o dF_ed(dl) = F_see(l_m - l_ce -
+dl)``, monotone in ``dl``, and is differentiated implicitly.
+"""
+
+from __future__ import annotations
+
+from muscle_jax.elements import length_force
+from muscle_jax.history.exponential_decay import (
+    EDConstants,
+    ed_force,
+    ed_history_init,
+    ed_induce,
+)
+from muscle_jax.models.base import Model, Params, State, implicit_step, initial_state
+
+
+def ed_active_force(p: Params, Q, l_ce):
+    """Isometric active CE force ``Q F_i F_o`` (N)."""
+    m = p.muscle
+    return Q * length_force(m, l_ce) * m.F_o
+
+
+def init(p: Params, l_m) -> State:
+    """Passive, isometric at MTC length ``l_m`` (mm), every filter empty."""
+    return initial_state(
+        p, l_m, lambda Q, l_ce: ed_active_force(p, Q, l_ce), ed_history_init(l_m.dtype)
+    )
+
+
+def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
+    """One step of the ED model to MTC length ``l_m`` (mm) under stimulation ``S``."""
+    m, c = p.muscle, p.history
+
+    def ce_force(Q, dl):
+        history = ed_induce(c, state.history, Q, dl / m.l_oce, dt)
+        return ed_active_force(p, Q, state.l_ce + dl) + m.F_o * ed_force(c, history, Q)
+
+    q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force)
+    history = ed_induce(c, state.history, Q, dl / m.l_oce, dt)
+    return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history)
+
+
+def history_force(p: Params, state: State, Q, v_hat):
+    """``dF_ed`` of Eq 8 (``F_o``)."""
+    return ed_force(p.history, state.history, Q)
+
+
+EXPONENTIAL_DECAY = Model("ed", EDConstants, init, step, history_force)

@@ -1,0 +1,95 @@
+"""Numerical building blocks: the safeguarded scalar root finder of the implicit CE step.
+
+Each step of every model solves one scalar equation for the CE length change ``dl``:
+``residual(dl) = F_ce(dl) - F_see(l_m - l_ce - dl) = 0``. The residual rises with ``dl`` (the CE
+pulls harder the faster it lengthens; the SEE pulls less the more the CE lengthens), so a
+bracketed Newton iteration with a bisection fallback always lands in the bracket. The bracket is
+the bounded step ``|dl| <= v_bound dt``: where the root lies outside, the step is clipped there.
+
+Gradients do not flow through the iterations: :func:`solve_increasing` differentiates the solved
+root implicitly (implicit function theorem, a ``jax.custom_jvp`` rule),
+``d dl / d theta = -(d r / d theta) / (d r / d dl)``: exact at convergence and as cheap as one
+extra residual evaluation. Reverse mode transposes the same linear rule.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+#: Smallest slope accepted in a Newton or tangent division; below it the step bisects.
+_TINY_SLOPE = 1e-12
+
+
+def safe_divide(numerator, denominator):
+    """``numerator / denominator`` with ``|denominator|`` kept above a tiny floor (sign kept).
+
+    Avoids the inf (and the NaN of ``0 / 0``) of a vanishing slope, in value and gradient.
+    """
+    sign = jnp.where(denominator < 0, -1.0, 1.0)
+    return numerator / (sign * jnp.maximum(jnp.abs(denominator), _TINY_SLOPE))
+
+
+def solve_increasing(residual, x0, lo, hi, iterations: int, tolerance):
+    """Root of an increasing scalar ``residual`` in ``[lo, hi]``, differentiated implicitly.
+
+    Args:
+      residual: ``x -> r``; may close over traced values, whose derivatives come out by implicit
+        differentiation.
+      x0: starting point (a warm start: the previous step's root), clipped into the bracket. No
+        derivative flows through it.
+      lo, hi: the bracket. If ``residual(lo) > 0`` the result is ``lo``; if ``residual(hi) < 0``,
+        ``hi`` (the bounded step). A clipped root follows the bound in its derivative, not the
+        implicit function theorem, whose slope there would be meaningless (and, where the
+        residual is flat, enormous).
+      iterations: fixed number of safeguarded Newton iterations (jit- and vmap-friendly).
+      tolerance: ``|residual|`` below which an iterate is final. Without it, rounding noise in
+        the residual at the root can reorder the bracket and send the next iterate to a bisection
+        point far from the root.
+    """
+    f, consts = jax.closure_convert(residual, x0)
+    return _solve(f, iterations, x0, lo, hi, tolerance, *consts)
+
+
+def _newton(f, iterations, x0, lo, hi, tolerance, consts):
+    def body(_, carry):
+        x, a, b = carry
+        r, dr = jax.jvp(lambda y: f(y, *consts), (x,), (jnp.ones_like(x),))
+        done = jnp.abs(r) <= tolerance
+        below = r < 0
+        a = jnp.where(below & ~done, x, a)
+        b = jnp.where(below | done, b, x)
+        x_newton = x - safe_divide(r, dr)
+        inside = (dr > 0) & (x_newton >= a) & (x_newton <= b)
+        # A Newton step past an end of the bracket that is still the original bound goes to
+        # that bound: the root may lie beyond it (a clipped step), and bisecting towards it
+        # would only halve the distance each iteration.
+        to_bound = (dr > 0) & (((x_newton < a) & (a == lo)) | ((x_newton > b) & (b == hi)))
+        x_next = jnp.where(inside, x_newton, 0.5 * (a + b))
+        x_next = jnp.where(to_bound, jnp.clip(x_newton, a, b), x_next)
+        return jnp.where(done, x, x_next), a, b
+
+    start = jnp.clip(lax.stop_gradient(x0), lo, hi)
+    x, _, _ = lax.fori_loop(0, iterations, body, (start, lo, hi))
+    return x
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _solve(f, iterations, x0, lo, hi, tolerance, *consts):
+    return _newton(f, iterations, x0, lo, hi, tolerance, consts)
+
+
+@_solve.defjvp
+def _solve_jvp(f, iterations, primals, tangents):
+    x0, lo, hi, tolerance, *consts = primals
+    _, dlo, dhi, _, *dconsts = tangents
+    x = _newton(f, iterations, x0, lo, hi, tolerance, consts)
+    r, dr_dx = jax.jvp(lambda y: f(y, *consts), (x,), (jnp.ones_like(x),))
+    _, dr_dtheta = jax.jvp(lambda *c: f(x, *c), tuple(consts), tuple(dconsts))
+    dx = -safe_divide(dr_dtheta, dr_dx)
+    clipped = jnp.abs(r) > tolerance
+    dx = jnp.where(clipped & (x <= lo), dlo, jnp.where(clipped & (x >= hi), dhi, dx))
+    return x, dx

@@ -1,0 +1,188 @@
+"""Named parameter sets: load and save them by name or path, with their units and sources.
+
+A parameter file is JSON::
+
+    {"name": ..., "model": "h" | "mh" | "ed" (absent for element-only sets),
+     "base": "<another set whose values this one starts from>",
+     "description": ..., "values": {name: number}, "units": {name: unit},
+     "sources": {name: where the value comes from}, "provenance": {...}}
+
+``values`` of a file override those of its ``base``. The built-in sets live in
+``muscle_jax/parameter_sets/``: ``rat_gm`` (elements, Table 3), ``mh_table1`` (MH, Table 1),
+``ed_table2`` (ED, Table 2 verbatim) and ``ed_default`` (ED amplitudes giving physiological
+forces; see its file for how they were chosen).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from muscle_jax.elements import Muscle
+from muscle_jax.errors import ParameterError
+from muscle_jax.files import write_text_atomic
+from muscle_jax.models import MODELS, Model, Params
+
+#: The parameter set each model starts from when none is named.
+DEFAULT_SETS = {"h": "rat_gm", "mh": "mh_table1", "ed": "ed_default"}
+
+#: Constants that must be negative (decay rates), positive, or non-negative, by name.
+_NEGATIVE = {"T_ec", "T_co", "a", "b", "c"}
+_POSITIVE = {"F_o", "l_oce", "l_osee", "see_s", "see_u", "fv_k", "fv_vmax", "fv_b_ec"}
+_POSITIVE |= {"tau_rise", "tau_decay"}
+_NON_NEGATIVE = {"pee_p", "xi_co", "xi_ec"}
+
+
+def builtin_names() -> list[str]:
+    """Names of the parameter sets shipped with muscle_jax."""
+    folder = resources.files("muscle_jax") / "parameter_sets"
+    return sorted(p.name[: -len(".json")] for p in folder.iterdir() if p.name.endswith(".json"))
+
+
+def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
+    """The JSON document of a set given by built-in name or path, and where it was read from."""
+    path = Path(source)
+    if path.suffix == ".json" or path.exists():
+        where = str(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ParameterError(f"{where}: cannot read parameter file ({exc.strerror})") from None
+    else:
+        name = str(source)
+        if name not in builtin_names():
+            raise ParameterError(
+                f"unknown parameter set {name!r}: not a file, and not one of {builtin_names()}"
+            )
+        where = f"built-in set {name!r}"
+        text = (resources.files("muscle_jax") / "parameter_sets" / f"{name}.json").read_text()
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{where}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("values"), dict):
+        raise ParameterError(f"{where}: a parameter file needs an object with a 'values' object")
+    return doc, where
+
+
+def _values(source: str | os.PathLike, seen: tuple[str, ...] = ()) -> tuple[dict, str | None, str]:
+    """All values of a set, its base's first; the set's model; where it was read from."""
+    doc, where = _read(source)
+    if where in seen:
+        raise ParameterError(f"{where}: 'base' chain loops back on itself")
+    values: dict[str, Any] = {}
+    model = doc.get("model")
+    if "base" in doc:
+        values, base_model, _ = _values(doc["base"], (*seen, where))
+        model = model or base_model
+    values.update(doc["values"])
+    return values, model, where
+
+
+def _check(name: str, value: Any, where: str) -> float:
+    """A finite number with the sign its name requires."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterError(f"{where}: key {name!r} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(f"{where}: key {name!r} must be finite, got {value}")
+    if name in _NEGATIVE and value >= 0:
+        raise ParameterError(f"{where}: key {name!r} is a decay rate and must be < 0, got {value}")
+    if name in _POSITIVE and value <= 0:
+        raise ParameterError(f"{where}: key {name!r} must be > 0, got {value}")
+    if name in _NON_NEGATIVE and value < 0:
+        raise ParameterError(f"{where}: key {name!r} must be >= 0, got {value}")
+    return value
+
+
+def params_from_values(model: Model, values: dict[str, Any], where: str = "parameters") -> Params:
+    """A model's :class:`~muscle_jax.models.Params` from a flat ``{name: value}`` mapping.
+
+    Every element constant and every history constant of the model must be given, and nothing
+    else.
+    """
+    fields = (*Muscle._fields, *model.constants._fields)
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ParameterError(f"{where}: unknown key(s) {unknown} for model {model.name!r}")
+    missing = [f for f in fields if f not in values]
+    if missing:
+        raise ParameterError(f"{where}: missing key(s) {missing} for model {model.name!r}")
+    checked = {f: _check(f, values[f], where) for f in fields}
+    if checked["fv_c_ec"] <= 1.0:
+        raise ParameterError(f"{where}: key 'fv_c_ec' (eccentric asymptote) must be > 1")
+    if not 0.0 <= checked["Q_min"] < 1.0:
+        raise ParameterError(f"{where}: key 'Q_min' must lie in [0, 1)")
+    muscle = Muscle(**{f: checked[f] for f in Muscle._fields})
+    history = model.constants(**{f: checked[f] for f in model.constants._fields})
+    return Params(muscle, history)
+
+
+def params_to_values(params: Params) -> dict[str, float]:
+    """The flat ``{name: value}`` mapping of a parameter set (element constants first)."""
+    return {
+        **{k: float(v) for k, v in params.muscle._asdict().items()},
+        **{k: float(v) for k, v in params.history._asdict().items()},
+    }
+
+
+def load_params(source: str | os.PathLike | None = None, *, model: str | None = None) -> Params:
+    """Load a parameter set by built-in name or from a JSON file.
+
+    Args:
+      source: a built-in name (:func:`builtin_names`) or a path. ``None`` takes the model's
+        default set (:data:`DEFAULT_SETS`).
+      model: ``"h"``, ``"mh"`` or ``"ed"``. Needed for element-only sets (``rat_gm``); otherwise
+        it must agree with the file's own ``model``, except that any set can serve the H model
+        (its history constants are then ignored).
+    """
+    if source is None:
+        if model is None:
+            raise ParameterError("name a parameter set or a model")
+        source = DEFAULT_SETS[_model(model).name]
+    values, file_model, where = _values(source)
+    name = model or file_model
+    if name is None:
+        raise ParameterError(f"{where}: the set names no model; say which (model=...)")
+    target = _model(name)
+    if file_model is not None and file_model != target.name and target.name != "h":
+        raise ParameterError(f"{where}: a set for model {file_model!r}, not {target.name!r}")
+    if target.name == "h":
+        values = {k: v for k, v in values.items() if k in Muscle._fields}
+    return params_from_values(target, values, where)
+
+
+def _model(name: str) -> Model:
+    if name not in MODELS:
+        raise ParameterError(f"unknown model {name!r}; choose one of {sorted(MODELS)}")
+    return MODELS[name]
+
+
+def save_params(
+    params: Params,
+    path: str | os.PathLike,
+    *,
+    model: str,
+    description: str = "",
+    provenance: dict[str, Any] | None = None,
+) -> Path:
+    """Write a self-contained parameter file (all values, no base) that :func:`load_params` reads.
+
+    The file is written to a temporary name beside ``path`` and renamed into place, so a failure
+    never leaves a partial file.
+    """
+    path = Path(path)
+    doc: dict[str, Any] = {
+        "name": path.stem,
+        "model": _model(model).name,
+        "description": description,
+        "values": params_to_values(params),
+    }
+    if provenance:
+        doc["provenance"] = provenance
+    write_text_atomic(path, json.dumps(doc, indent=2) + "\n")
+    return path

@@ -1,0 +1,110 @@
+"""Figures of a simulated contraction and of an isokinetic sweep (matplotlib, Agg canvas).
+
+Figures are built as :class:`matplotlib.figure.Figure` objects with their own Agg canvas, never
+through ``pyplot``, so nothing is registered in global figure state and no display is needed.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from muscle_jax.files import atomic_open
+from muscle_jax.simulate import Trace
+from muscle_jax.sweep import SweepRow
+
+
+def _figure(width: float, height: float) -> Figure:
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot_trace(trace: Trace, *, title: str) -> Figure:
+    """Three stacked panels of one (unbatched) trace against time (s).
+
+    (a) MTC length ``l_m`` (left axis) and CE length ``l_ce`` (right axis), mm;
+    (b) stimulation and active state ``Q`` (dimensionless);
+    (c) total MTC force ``F``, ``F_see``, ``F_pee`` and the history force ``F_history``, N.
+    """
+    t = np.asarray(trace.time, dtype=float)
+    fig = _figure(7.0, 8.0)
+    ax_len, ax_act, ax_force = fig.subplots(3, 1, sharex=True)
+    fig.suptitle(title)
+
+    ax_len.plot(t, np.asarray(trace.l_m), color="C0", label="MTC length $l_m$")
+    ax_len.set_ylabel("MTC length $l_m$ (mm)", color="C0")
+    ax_ce = ax_len.twinx()
+    ax_ce.plot(t, np.asarray(trace.l_ce), color="C1", label="CE length $l_{ce}$")
+    ax_ce.set_ylabel("CE length $l_{ce}$ (mm)", color="C1")
+    lines = ax_len.get_lines() + ax_ce.get_lines()
+    ax_len.legend(lines, [line.get_label() for line in lines], loc="best", fontsize="small")
+    ax_len.set_title("(a) lengths", loc="left", fontsize="medium")
+
+    ax_act.plot(
+        t, np.asarray(trace.stimulation), color="C2", drawstyle="steps-post", label="stimulation"
+    )
+    ax_act.plot(t, np.asarray(trace.Q), color="C3", label="active state $Q$")
+    ax_act.set_ylabel("stimulation, $Q$ (dimensionless)")
+    ax_act.set_ylim(-0.05, 1.05)
+    ax_act.legend(loc="best", fontsize="small")
+    ax_act.set_title("(b) activation", loc="left", fontsize="medium")
+
+    for field, label, style in (
+        ("F", "total $F$", "-"),
+        ("F_see", "$F_{see}$", "--"),
+        ("F_pee", "$F_{pee}$", ":"),
+        ("F_history", "$F_{history}$", "-."),
+    ):
+        ax_force.plot(t, np.asarray(getattr(trace, field)), style, label=label)
+    ax_force.set_ylabel("force (N)")
+    ax_force.set_xlabel("time (s)")
+    ax_force.legend(loc="best", fontsize="small")
+    ax_force.set_title("(c) forces", loc="left", fontsize="medium")
+    return fig
+
+
+def plot_sweep(rows: Iterable[SweepRow], *, model: str) -> Figure:
+    """The two panels of the paper's Fig. 3 for an isokinetic sweep of ``model``.
+
+    Left: MTC force at mid-ramp (N) against ramp velocity (mm/s). Right: force at the end of the
+    isometric after-period (N) against ramp velocity, with the isometric reference force at the
+    same time and final length.
+    """
+    ordered = sorted(rows, key=lambda r: r.velocity_mm_s)
+    v = np.array([r.velocity_mm_s for r in ordered], dtype=float)
+    fig = _figure(10.0, 4.0)
+    ax_mid, ax_after = fig.subplots(1, 2)
+    fig.suptitle(f"{model.upper()} model: isokinetic contractions")
+
+    ax_mid.plot(v, [r.force_mid_ramp_N for r in ordered], "o-", label="mid-ramp")
+    ax_mid.set_title("force at mid-ramp", fontsize="medium")
+
+    ax_after.plot(v, [r.force_after_N for r in ordered], "o-", label="after the ramp")
+    ax_after.plot(
+        v,
+        [r.force_isometric_after_N for r in ordered],
+        "s--",
+        color="0.4",
+        label="isometric reference",
+    )
+    ax_after.set_title("force at the end of the after-period", fontsize="medium")
+
+    for ax in (ax_mid, ax_after):
+        ax.axvline(0.0, color="0.8", linewidth=0.8, zorder=0)
+        ax.set_xlabel("MTC velocity (mm/s)")
+        ax.set_ylabel("force (N)")
+        ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
+    """Write ``fig`` to ``path`` as PNG, atomically (:func:`muscle_jax.files.atomic_open`)."""
+    with atomic_open(path, binary=True) as fh:
+        fig.savefig(fh, format="png", dpi=120)
+    return Path(path)

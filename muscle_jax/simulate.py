@@ -1,0 +1,129 @@
+"""The ``lax.scan`` driver: one compiled function that simulates, vmaps and differentiates through
+a whole contraction.
+
+The outer scan runs over the protocol's sample intervals, the inner one over the ``dt`` steps
+inside each; the outputs are observed once per sample, at the protocol's own times.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from muscle_jax.errors import ProtocolError
+from muscle_jax.models import MODELS, Model, Params
+from muscle_jax.models.base import observe
+from muscle_jax.protocols import Protocol
+
+#: Default integration step (s). Halving it moves no force sample of the paper's protocols by more
+#: than 0.5 % F_o for any model (docs/numerics.md; ``python benchmarks/convergence.py``).
+DEFAULT_DT = 1e-4
+#: Safeguarded Newton iterations per step, warm-started from the previous step's root.
+NEWTON_ITERATIONS = 4
+
+
+class Trace(NamedTuple):
+    """A simulated contraction, one value per protocol sample (lab units).
+
+    Attributes:
+      time: s.  l_m: MTC length, mm.  stimulation: gate in [0, 1].  Q: active state.
+      l_ce: CE length, mm.  v_ce: CE velocity, mm/s (mean over the last step).
+      F_see: SEE force, N.  F_pee: PEE force, N.  F: total MTC force ``F_see + F_pee``, N.
+      F_history: history force, N (``F_o dFh`` for MH, ``F_o dF_ed`` for ED, zero for H).
+      history: the model's history state (MH: ``R_ec, R_co``; ED: ``X_a, X_b, X_c, X_D``; in
+        ``l_oce``).
+    """
+
+    time: jnp.ndarray
+    l_m: jnp.ndarray
+    stimulation: jnp.ndarray
+    Q: jnp.ndarray
+    l_ce: jnp.ndarray
+    v_ce: jnp.ndarray
+    F_see: jnp.ndarray
+    F_pee: jnp.ndarray
+    F: jnp.ndarray
+    F_history: jnp.ndarray
+    history: Any
+
+
+def resolve_model(model: str | Model) -> Model:
+    """A :class:`~muscle_jax.models.Model` from itself or its short name."""
+    if isinstance(model, Model):
+        return model
+    if model not in MODELS:
+        raise ProtocolError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
+    return MODELS[model]
+
+
+def substeps(protocol: Protocol, dt: float) -> int:
+    """Integration steps per protocol sample; ``dt`` must divide the sample interval."""
+    if not dt > 0:
+        raise ProtocolError(f"dt must be positive, got {dt}")
+    n = round(protocol.sample_dt / dt)
+    if n < 1 or abs(n * dt - protocol.sample_dt) > 1e-9 * protocol.sample_dt:
+        raise ProtocolError(
+            f"dt = {dt} s must divide the protocol's sample interval {protocol.sample_dt} s"
+        )
+    return n
+
+
+def _cast(tree, dtype):
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), tree)
+
+
+@partial(jax.jit, static_argnames=("model", "dt", "iterations", "dtype"))
+def _simulate(model: Model, params: Params, protocol: Protocol, dt, iterations, dtype) -> Trace:
+    params = _cast(params, dtype)
+    time, l_m, stim = (
+        jnp.asarray(x, dtype) for x in (protocol.time, protocol.l_m, protocol.stimulation)
+    )
+    n_sub = substeps(protocol, dt)
+    fractions = jnp.arange(1, n_sub + 1, dtype=dtype) / n_sub
+
+    def interval(state, xs):
+        l_start, l_end, S = xs
+
+        def one_step(state, fraction):
+            l_now = l_start + (l_end - l_start) * fraction
+            return model.step(params, state, l_now, S, dt, iterations), None
+
+        state, _ = lax.scan(one_step, state, fractions)
+        return state, observe(model, params, state, l_end, dt)
+
+    state0 = model.init(params, l_m[0])
+    _, outs = lax.scan(interval, state0, (l_m[:-1], l_m[1:], stim[:-1]))
+    first = observe(model, params, state0, l_m[0], dt)
+    outs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, outs)
+    return Trace(time=time, l_m=l_m, stimulation=stim, **outs._asdict())
+
+
+def simulate(
+    model: str | Model,
+    params: Params,
+    protocol: Protocol,
+    *,
+    dt: float = DEFAULT_DT,
+    iterations: int = NEWTON_ITERATIONS,
+    dtype: Any = jnp.float64,
+) -> Trace:
+    """Simulate one contraction of ``model`` with ``params`` driven by ``protocol``.
+
+    Pure and compiled once per (model, protocol length, ``dt``, dtype): new parameter or protocol
+    values reuse the compiled function. Works under ``jax.vmap`` and ``jax.grad``.
+
+    Args:
+      model: ``"h"``, ``"mh"``, ``"ed"`` or a :class:`~muscle_jax.models.Model`.
+      params: the model's :class:`~muscle_jax.models.Params` (:func:`muscle_jax.load_params`).
+      protocol: MTC length and stimulation (:mod:`muscle_jax.protocols`).
+      dt: integration step (s); must divide the protocol's sample interval.
+      iterations: Newton iterations per step of the implicit CE solve.
+      dtype: ``jnp.float64`` (default) or ``jnp.float32`` (docs/numerics.md gives its accuracy).
+    """
+    m = resolve_model(model)
+    substeps(protocol, dt)
+    return _simulate(m, params, protocol, float(dt), int(iterations), jnp.dtype(dtype))

@@ -1,0 +1,99 @@
+"""Batches of contractions in one compiled call: ``vmap`` over protocols, parameter sets or both."""
+
+from __future__ import annotations
+
+from typing import Any, Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from muscle_jax.models import Model, Params
+from muscle_jax.protocols import Protocol, Ramp, isokinetic, isometric_reference, stack
+from muscle_jax.simulate import DEFAULT_DT, NEWTON_ITERATIONS, Trace, simulate
+
+
+def sweep(
+    model: str | Model,
+    params: Params,
+    protocols: Protocol,
+    *,
+    over: Literal["protocols", "params", "both"] = "protocols",
+    dt: float = DEFAULT_DT,
+    iterations: int = NEWTON_ITERATIONS,
+    dtype: Any = jnp.float64,
+) -> Trace:
+    """Simulate a batch with ``jax.vmap``: every leaf of the batched argument(s) has a leading axis.
+
+    Args:
+      over: ``"protocols"`` (a stacked :class:`Protocol`, one parameter set), ``"params"`` (a
+        parameter set whose leaves are arrays, one protocol) or ``"both"`` (zipped, equal batch).
+    """
+    axes = {"protocols": (None, 0), "params": (0, None), "both": (0, 0)}[over]
+
+    def one(p, proto):
+        return simulate(model, p, proto, dt=dt, iterations=iterations, dtype=dtype)
+
+    return jax.vmap(one, in_axes=axes)(params, protocols)
+
+
+class SweepRow(NamedTuple):
+    """The summary of one isokinetic contraction (lab units).
+
+    Attributes:
+      velocity_mm_s, amplitude_mm: the ramp.
+      force_mid_ramp_N: MTC force at mid-ramp.
+      force_after_N: force just before stimulation ends.
+      force_isometric_after_N: force at the same time in a purely isometric contraction at the
+        same final MTC length.
+    """
+
+    velocity_mm_s: float
+    amplitude_mm: float
+    force_mid_ramp_N: float
+    force_after_N: float
+    force_isometric_after_N: float
+
+
+class IsokineticSweep(NamedTuple):
+    """Rows, the ramp traces and their isometric references (batched :class:`Trace`)."""
+
+    rows: list[SweepRow]
+    traces: Trace
+    references: Trace
+
+
+def isokinetic_sweep(
+    model: str | Model,
+    params: Params,
+    ramps: list[Ramp],
+    *,
+    l_m_mid: float | None = None,
+    dt: float = DEFAULT_DT,
+    iterations: int = NEWTON_ITERATIONS,
+) -> IsokineticSweep:
+    """Isokinetic ramps and their isometric references, simulated together in one compiled call.
+
+    Every protocol is padded to the longest recording so that they stack.
+    """
+    t_end = max(r.t_end for r in ramps)
+    protocols = [isokinetic(r, l_m_mid=l_m_mid, muscle=params.muscle, t_end=t_end) for r in ramps]
+    references = [isometric_reference(r, p) for r, p in zip(ramps, protocols, strict=True)]
+    traces = sweep(model, params, stack(protocols + references), dt=dt, iterations=iterations)
+    force = np.asarray(traces.F)
+    sample_dt = protocols[0].sample_dt
+    n = len(ramps)
+    rows = []
+    for i, r in enumerate(ramps):
+        mid, off = round(r.mid / sample_dt), round(r.stim_off / sample_dt)
+        rows.append(
+            SweepRow(
+                velocity_mm_s=float(r.velocity),
+                amplitude_mm=float(r.amplitude),
+                force_mid_ramp_N=float(force[i, mid]),
+                force_after_N=float(force[i, off]),
+                force_isometric_after_N=float(force[n + i, off]),
+            )
+        )
+    split = jax.tree_util.tree_map
+    return IsokineticSweep(rows, split(lambda a: a[:n], traces), split(lambda a: a[n:], traces))

@@ -1,0 +1,86 @@
+"""The recursive history filters against independent references on random CE length histories:
+ED against the direct convolution sum of Eq 8, MH against the explicit accumulation of Eq 5."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import muscle_jax as mj
+from muscle_jax.history.exponential_decay import ed_force, ed_history_init, ed_induce
+from muscle_jax.history.modified_hill import mh_force, mh_history_init, mh_induce
+
+DT = 1e-4
+
+
+@pytest.fixture(scope="module")
+def history():
+    """A random CE history: length steps of both signs, active state, 400 steps."""
+    rng = np.random.default_rng(7)
+    n = 400
+    dl = rng.normal(0.0, 2e-4, n) + np.where(np.arange(n) < 200, -1e-4, 5e-5)
+    Q = np.clip(0.5 + 0.5 * np.sin(np.arange(n) / 50.0) + rng.normal(0, 0.05, n), 0.01, 1.0)
+    return dl, Q
+
+
+def test_ed_filters_equal_direct_convolution(history):
+    dl, Q = history
+    c = mj.load_params(None, model="ed").history
+
+    def body(h, xs):
+        q, d = xs
+        h = ed_induce(c, h, q, d, DT)
+        return h, ed_force(c, h, q)
+
+    _, dF = jax.lax.scan(body, ed_history_init(), (jnp.asarray(Q), jnp.asarray(dl)))
+
+    # Eq 8 summed directly: every step i adds Q_i xi_i dl_i K(t_n - t_i) from then on.
+    n = len(dl)
+    xi = np.where(dl > 0, c.xi_ec, c.xi_co)
+    expected = np.empty(n)
+    for k in range(n):
+        tau = (k - np.arange(k + 1)) * DT
+        K = c.D + c.C * np.exp(c.c * tau) + c.B * np.exp(c.b * tau) + c.A * np.exp(c.a * tau)
+        expected[k] = Q[k] * np.sum(Q[: k + 1] * xi[: k + 1] * dl[: k + 1] * K)
+    np.testing.assert_allclose(np.asarray(dF), expected, rtol=1e-10, atol=1e-14)
+
+
+def test_mh_accumulators_equal_explicit_sum(history):
+    dl, Q = history
+    p = mj.load_params(None, model="mh")
+    c, v_tau = p.history, p.muscle.v_tau
+    c = c._replace(g_ec_in=0.2)  # exercise the induction weighting of both processes
+    v = dl / DT
+    v_ef = np.concatenate([[0.0], v[:-1]])  # effect weighted at the previous step's velocity
+    l_ce_hat = 1.0 + np.cumsum(dl)
+
+    def body(h, xs):
+        q, d, vv, ve, lc = xs
+        h = mh_induce(c, h, q, d, vv, v_tau, DT, ve)
+        return h, (h.R_ec, h.R_co, mh_force(c, h, q, lc, v_tau))
+
+    xs = tuple(jnp.asarray(a) for a in (Q, dl, v, v_ef, l_ce_hat))
+    _, (R_ec, R_co, dFh) = jax.lax.scan(body, mh_history_init(), xs)
+
+    # Eq 5a unrolled: R_j(n) = sum over steps i <= n of process j of
+    # Q_i gamma_j_in(v_i) dl_i exp(T_j (n - i + 1) dt).
+    n = len(dl)
+    ec = v > v_tau
+    exp_ec, exp_co = np.empty(n), np.empty(n)
+    for k in range(n):
+        i = np.arange(k + 1)
+        decay = k - i + 1
+        term_ec = Q[i] * np.exp(c.g_ec_in * v[i]) * dl[i] * np.exp(c.T_ec * decay * DT)
+        term_co = Q[i] * np.exp(c.g_co_in * v[i]) * dl[i] * np.exp(c.T_co * decay * DT)
+        exp_ec[k] = np.sum(np.where(ec[i], term_ec, 0.0))
+        exp_co[k] = np.sum(np.where(ec[i], 0.0, term_co))
+    np.testing.assert_allclose(np.asarray(R_ec), exp_ec, rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(R_co), exp_co, rtol=1e-10, atol=1e-15)
+
+    x = l_ce_hat - c.x_offset
+    expected_dF = Q * (
+        (c.f_ec * x + c.h_ec) * np.exp(c.g_ec_ef * v_ef) * exp_ec
+        + (c.f_co * x + c.h_co) * np.exp(c.g_co_ef * np.minimum(v_ef, v_tau)) * exp_co
+    )
+    np.testing.assert_allclose(np.asarray(dFh), expected_dF, rtol=1e-10, atol=1e-15)
+    assert np.any(exp_ec != 0) and np.any(exp_co != 0)
