@@ -7,7 +7,8 @@ A parameter file is JSON::
      "description": ..., "values": {name: number}, "units": {name: unit},
      "sources": {name: where the value comes from}, "provenance": {...}}
 
-``values`` of a file override those of its ``base``. The built-in sets live in
+``values`` of a file override those of its ``base`` (a built-in name, or a path relative to the
+file). The built-in sets live in
 ``muscle_jax/parameter_sets/``: ``rat_gm`` (elements, Table 3), ``mh_table1`` (MH, Table 1),
 ``ed_table2`` (ED, Table 2 verbatim) and ``ed_default`` (ED amplitudes giving physiological
 forces; see its file for how they were chosen).
@@ -49,9 +50,11 @@ def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
     if path.suffix == ".json" or path.exists():
         where = str(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ParameterError(f"{where}: cannot read parameter file ({exc.strerror})") from None
+        except UnicodeDecodeError:
+            raise ParameterError(f"{where}: not a text file (not UTF-8)") from None
     else:
         name = str(source)
         if name not in builtin_names():
@@ -77,7 +80,12 @@ def _values(source: str | os.PathLike, seen: tuple[str, ...] = ()) -> tuple[dict
     values: dict[str, Any] = {}
     model = doc.get("model")
     if "base" in doc:
-        values, base_model, _ = _values(doc["base"], (*seen, where))
+        base = doc["base"]
+        if not isinstance(base, str):
+            raise ParameterError(f"{where}: 'base' must name a parameter set or a file")
+        if Path(where).is_file() and base not in builtin_names():
+            base = str(Path(where).parent / base)  # a relative base is beside the file naming it
+        values, base_model, _ = _values(base, (*seen, where))
         model = model or base_model
     values.update(doc["values"])
     return values, model, where

@@ -71,6 +71,7 @@ def isokinetic_sweep(
     l_m_mid: float | None = None,
     dt: float = DEFAULT_DT,
     iterations: int = NEWTON_ITERATIONS,
+    dtype: Any = jnp.float64,
 ) -> IsokineticSweep:
     """Isokinetic ramps and their isometric references, simulated together in one compiled call.
 
@@ -79,7 +80,8 @@ def isokinetic_sweep(
     t_end = max(r.t_end for r in ramps)
     protocols = [isokinetic(r, l_m_mid=l_m_mid, muscle=params.muscle, t_end=t_end) for r in ramps]
     references = [isometric_reference(r, p) for r, p in zip(ramps, protocols, strict=True)]
-    traces = sweep(model, params, stack(protocols + references), dt=dt, iterations=iterations)
+    batch = stack(protocols + references)
+    traces = sweep(model, params, batch, dt=dt, iterations=iterations, dtype=dtype)
     force = np.asarray(traces.F)
     sample_dt = protocols[0].sample_dt
     n = len(ramps)

@@ -68,7 +68,7 @@ class Model(NamedTuple):
     """A model: its name, its pure functions and the type of its history constants."""
 
     name: str
-    constants: type
+    constants: type[Any]
     init: Callable[..., State]
     step: Callable[..., State]
     history_force: Callable[..., jnp.ndarray]
