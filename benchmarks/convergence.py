@@ -2,7 +2,8 @@
 
 For each model and step ``dt``, the largest change of any force sample (N and % F_o) when ``dt`` is
 halved, over all of the paper's ramps and their isometric references; and the largest difference
-between float32 and float64 at the default ``dt``. Prints a Markdown table; ``--json`` prints JSON.
+between float32 and float64 at the default ``dt``, and between a few Newton iterations per step
+and 40. Prints a Markdown table; ``--json`` prints JSON.
 
     python benchmarks/convergence.py [--json]
 """
@@ -18,14 +19,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import muscle_jax as mj
-from muscle_jax.simulate import DEFAULT_DT
+from muscle_jax.simulate import DEFAULT_DT, NEWTON_ITERATIONS
 
 FIGURES = ("fig2", "fig3", "fig4", "fig5a", "fig5b")
 STEPS = (5e-4, 2.5e-4, 1e-4, 5e-5)
 
 
-def _forces(model, params, ramps, dt, dtype=jnp.float64):
-    res = mj.isokinetic_sweep(model, params, ramps, dt=dt, dtype=dtype)
+def _forces(model, params, ramps, dt, dtype=jnp.float64, iterations=NEWTON_ITERATIONS):
+    res = mj.isokinetic_sweep(model, params, ramps, dt=dt, dtype=dtype, iterations=iterations)
     return np.concatenate([np.asarray(res.traces.F), np.asarray(res.references.F)])
 
 
@@ -43,8 +44,20 @@ def study() -> dict:
             rows[f"{dt:g}"] = {"max_change_N": worst, "max_change_pct_Fo": 100 * worst / fo}
         f32 = _forces(model, params, ramps, DEFAULT_DT, jnp.float32)
         worst32 = float(np.max(np.abs(f32 - forces[DEFAULT_DT])))
+        newton = {}
+        for n in (1, 2, 3, NEWTON_ITERATIONS):
+            worst_n = float(
+                np.max(
+                    np.abs(
+                        _forces(model, params, ramps, DEFAULT_DT, iterations=n)
+                        - _forces(model, params, ramps, DEFAULT_DT, iterations=40)
+                    )
+                )
+            )
+            newton[str(n)] = worst_n
         results["models"][model] = {
             "halving": rows,
+            "newton_iterations_vs_40_N": newton,
             "float32_vs_float64_N": worst32,
             "float32_vs_float64_pct_Fo": 100 * worst32 / fo,
         }
@@ -77,6 +90,11 @@ def main() -> None:
     for model, r in results["models"].items():
         change, pct = r["float32_vs_float64_N"], r["float32_vs_float64_pct_Fo"]
         print(f"| {model} | {change:.4f} | {pct:.3f} |")
+    print("\n| model | Newton iterations | max difference from 40 iterations (N) |")
+    print("| --- | --- | --- |")
+    for model, r in results["models"].items():
+        for n, worst in r["newton_iterations_vs_40_N"].items():
+            print(f"| {model} | {n} | {worst:.2e} |")
     print(f"\nmachine: {results['machine']}")
 
 
