@@ -247,22 +247,29 @@ def isokinetic(
     ramp: Ramp,
     *,
     l_m_mid: float | None = None,
+    l_m_start: float | None = None,
     muscle: Muscle | None = None,
     t_end: float | None = None,
     sample_dt: float = SAMPLE_DT,
     pulses: bool = False,
 ) -> Protocol:
-    """The protocol of an isokinetic :class:`Ramp`, centred at MTC length ``l_m_mid`` (mm).
+    """The protocol of an isokinetic :class:`Ramp`, centred at MTC length ``l_m_mid`` (mm), or
+    starting from ``l_m_start`` (mm) if that is given instead.
 
     ``l_m_mid`` defaults to the optimum MTC length of ``muscle`` (the rat GM set if none is
-    given), so the CE passes its optimum near mid-ramp. ``t_end`` (s) pads the recording, for
-    batches of ramps of different durations.
+    given), so the CE passes its optimum near mid-ramp, as in the paper. ``t_end`` (s) pads the
+    recording, for batches of ramps of different durations. ``pulses`` drives the muscle with the
+    experiments' 100 Hz train of 0.5 ms pulses (needs ``sample_dt <= 0.5 ms``).
     """
     t_end = ramp.t_end if t_end is None else t_end
     if t_end < ramp.t_end - 1e-12:
         raise ProtocolError(f"recording ends at {t_end} s, before the ramp's {ramp.t_end} s")
-    mid = _mid_length(l_m_mid, muscle)
-    start_length = mid - 0.5 * ramp.velocity * ramp.duration
+    if l_m_start is not None and l_m_mid is not None:
+        raise ProtocolError("give the ramp's mid length or its start length, not both")
+    if l_m_start is not None:
+        start_length = float(l_m_start)
+    else:
+        start_length = _mid_length(l_m_mid, muscle) - 0.5 * ramp.velocity * ramp.duration
     if start_length <= 0 or start_length + ramp.velocity * ramp.duration <= 0:
         raise ProtocolError("the ramp would take the MTC to a non-positive length")
     t = _grid(t_end, sample_dt)

@@ -368,3 +368,11 @@ def test_simulate_dt_must_divide_sample_interval(default_params):
         mj.simulate("h", default_params["h"], p, dt=3e-4)
     with pytest.raises(mj.ProtocolError, match="dt must be positive"):
         mj.simulate("h", default_params["h"], p, dt=0.0)
+
+
+def test_isokinetic_from_a_given_start_length():
+    proto = mj.isokinetic(mj.Ramp(-20.0), l_m_start=48.0)
+    assert proto.l_m[0] == pytest.approx(48.0)
+    assert proto.l_m[-1] == pytest.approx(48.0 - 2.0)
+    with pytest.raises(mj.ProtocolError, match="not both"):
+        mj.isokinetic(mj.Ramp(-20.0), l_m_start=48.0, l_m_mid=47.0)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import muscle_jax as mj
+from muscle_jax.history.modified_hill import MHConstants
 from muscle_jax.simulate import DEFAULT_DT, _simulate
 
 PAPER = [
@@ -73,7 +74,7 @@ def test_second_call_with_new_values_does_not_recompile(default_params):
 
 # Gradients through a whole contraction, against central finite differences.
 HISTORY_CONSTANTS = {
-    "mh": ["T_ec", "T_co", "h_ec", "h_co", "g_co_in", "g_co_ef"],
+    "mh": list(MHConstants._fields),
     "ed": ["A", "B", "C", "D", "xi_ec", "xi_co", "a", "b", "c"],
 }
 
