@@ -10,7 +10,20 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from muscle_jax.errors import MuscleJaxError, ParameterError, ProtocolError  # noqa: E402
+from muscle_jax.datasets import (  # noqa: E402
+    Dataset,
+    Trial,
+    load_dataset,
+    select_trials,
+    subject_muscle,
+    write_dataset,
+)
+from muscle_jax.errors import (  # noqa: E402
+    DatasetError,
+    MuscleJaxError,
+    ParameterError,
+    ProtocolError,
+)
 from muscle_jax.models import MODELS, Model, Params  # noqa: E402
 from muscle_jax.params import builtin_names, load_params, save_params  # noqa: E402
 from muscle_jax.protocols import (  # noqa: E402
@@ -30,6 +43,8 @@ from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep  # noqa: E402
 __all__ = [
     "DEFAULT_DT",
     "MODELS",
+    "Dataset",
+    "DatasetError",
     "Model",
     "MuscleJaxError",
     "ParameterError",
@@ -39,17 +54,22 @@ __all__ = [
     "Ramp",
     "SweepRow",
     "Trace",
+    "Trial",
     "builtin_names",
     "isokinetic",
     "isokinetic_sweep",
     "isometric",
     "isometric_reference",
+    "load_dataset",
     "load_params",
     "make_protocol",
     "paper_ramps",
     "save_params",
+    "select_trials",
     "simulate",
     "stack",
     "stretch_shortening",
+    "subject_muscle",
     "sweep",
+    "write_dataset",
 ]

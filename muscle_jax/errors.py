@@ -11,3 +11,8 @@ class ParameterError(MuscleJaxError):
 
 class ProtocolError(MuscleJaxError):
     """A protocol (length and stimulation traces, or their builders' options) is invalid."""
+
+
+class DatasetError(MuscleJaxError):
+    """A dataset folder (manifest or trial CSV) is invalid; the message names the file, and the
+    row and column where relevant."""

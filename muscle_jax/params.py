@@ -32,10 +32,12 @@ from muscle_jax.models import MODELS, Model, Params
 DEFAULT_SETS = {"h": "rat_gm", "mh": "mh_table1", "ed": "ed_default"}
 
 #: Constants that must be negative (decay rates), positive, or non-negative, by name.
-_NEGATIVE = {"T_ec", "T_co", "a", "b", "c"}
-_POSITIVE = {"F_o", "l_oce", "l_osee", "see_s", "see_u", "fv_k", "fv_vmax", "fv_b_ec"}
-_POSITIVE |= {"tau_rise", "tau_decay"}
-_NON_NEGATIVE = {"pee_p", "xi_co", "xi_ec"}
+NEGATIVE = frozenset({"T_ec", "T_co", "a", "b", "c"})
+POSITIVE = frozenset(
+    {"F_o", "l_oce", "l_osee", "see_s", "see_u", "fv_k", "fv_vmax", "fv_b_ec", "tau_rise"}
+    | {"tau_decay"}
+)
+NON_NEGATIVE = frozenset({"pee_p", "xi_co", "xi_ec"})
 
 
 def builtin_names() -> list[str]:
@@ -98,11 +100,11 @@ def _check(name: str, value: Any, where: str) -> float:
     value = float(value)
     if not math.isfinite(value):
         raise ParameterError(f"{where}: key {name!r} must be finite, got {value}")
-    if name in _NEGATIVE and value >= 0:
+    if name in NEGATIVE and value >= 0:
         raise ParameterError(f"{where}: key {name!r} is a decay rate and must be < 0, got {value}")
-    if name in _POSITIVE and value <= 0:
+    if name in POSITIVE and value <= 0:
         raise ParameterError(f"{where}: key {name!r} must be > 0, got {value}")
-    if name in _NON_NEGATIVE and value < 0:
+    if name in NON_NEGATIVE and value < 0:
         raise ParameterError(f"{where}: key {name!r} must be >= 0, got {value}")
     return value
 
@@ -128,6 +130,16 @@ def params_from_values(model: Model, values: dict[str, Any], where: str = "param
     muscle = Muscle(**{f: checked[f] for f in Muscle._fields})
     history = model.constants(**{f: checked[f] for f in model.constants._fields})
     return Params(muscle, history)
+
+
+def with_values(params: Params, values: dict[str, Any]) -> Params:
+    """``params`` with the named constants (element or history, by name) replaced."""
+    muscle = {k: v for k, v in values.items() if k in Muscle._fields}
+    history = {k: v for k, v in values.items() if k in params.history._fields}
+    unknown = sorted(set(values) - set(muscle) - set(history))
+    if unknown:
+        raise ParameterError(f"unknown constant(s) {unknown}")
+    return Params(params.muscle._replace(**muscle), params.history._replace(**history))
 
 
 def params_to_values(params: Params) -> dict[str, float]:

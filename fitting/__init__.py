@@ -1,0 +1,28 @@
+"""Fitting layer: estimate muscle_jax model constants from measured force traces by
+backpropagating through whole contractions.
+
+Floors: :mod:`fitting.transforms` (unconstrained variables), :mod:`fitting.loss` (batched,
+masked loss over trials), :mod:`fitting.optimize` (optax L-BFGS / Adam, several starts),
+:mod:`fitting.uncertainty` (Gauss-Newton standard errors), :mod:`fitting.recipes` (the paper's
+staged procedure).
+"""
+
+from fitting.loss import TrialBatch, make_batches, residuals, weighted_loss
+from fitting.optimize import FitResult, fit
+from fitting.recipes import paper_recipe
+from fitting.transforms import Transform, make_transform
+from fitting.uncertainty import Uncertainty, gauss_newton
+
+__all__ = [
+    "FitResult",
+    "Transform",
+    "TrialBatch",
+    "Uncertainty",
+    "fit",
+    "gauss_newton",
+    "make_batches",
+    "make_transform",
+    "paper_recipe",
+    "residuals",
+    "weighted_loss",
+]

@@ -1,0 +1,288 @@
+"""Optimisation: optax L-BFGS (default) or Adam on the unconstrained variables, several starts run
+together with ``vmap``, the best kept.
+
+Stopping: when the gradient norm (in the unconstrained variables) falls below ``gtol``, or the
+loss changes by less than ``ftol`` relative to itself over ``patience`` successive steps, or
+after ``steps`` steps. A start whose loss turns NaN or inf stops there and keeps its last finite
+point.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm.auto import tqdm
+
+from fitting.loss import TrialBatch, force_errors, weighted_loss
+from fitting.transforms import Transform, make_transform
+from fitting.uncertainty import Uncertainty, gauss_newton
+from muscle_jax.errors import MuscleJaxError
+from muscle_jax.models import Params
+from muscle_jax.params import params_to_values, with_values
+from muscle_jax.simulate import DEFAULT_DT, resolve_model
+
+#: Spread of the extra starts around the first, in unconstrained units (log units for rates and
+#: positive constants: about +-30 %).
+START_SPREAD = 0.3
+
+
+class FitResult(NamedTuple):
+    """What a fit returns (units: the constants' own; forces in N)."""
+
+    model: str
+    free: tuple[str, ...]
+    values: dict[str, float]
+    params: Params
+    loss: float
+    rmse_N: float
+    per_trial_rmse_N: dict[str, float]
+    n_samples: int
+    converged: bool
+    steps: int
+    seconds: float
+    loss_history: list[float]
+    start_losses: list[float]
+    uncertainty: Uncertainty
+    message: str
+
+
+def fit(
+    model: str,
+    params: Params,
+    batches: Sequence[TrialBatch],
+    free: Sequence[str],
+    *,
+    optimizer: str = "lbfgs",
+    steps: int = 100,
+    starts: int = 1,
+    seed: int = 0,
+    learning_rate: float = 0.05,
+    gtol: float = 1e-9,
+    ftol: float = 1e-10,
+    patience: int = 3,
+    dt: float = DEFAULT_DT,
+    progress: bool | Callable[[int, float], Any] = False,
+) -> FitResult:
+    """Fit the constants named in ``free`` (all others fixed at ``params``) to ``batches``.
+
+    Args:
+      model: ``"h"``, ``"mh"`` or ``"ed"``.
+      params: the starting and fixed constants.
+      batches: from :func:`fitting.loss.make_batches`.
+      free: names of the constants to fit (element or history constants).
+      optimizer: ``"lbfgs"`` (with a backtracking line search) or ``"adam"`` (cosine-decayed
+        ``learning_rate``).
+      steps: the most optimiser steps.
+      starts: number of starts, the first at ``params``, the others spread around it
+        (:data:`START_SPREAD`, drawn with ``seed``); all run together, the best is kept.
+      progress: ``True`` for a progress bar on stderr, or a callable ``(step, best_loss)``.
+    """
+    m = resolve_model(model)
+    free = tuple(free)
+    if not free:
+        raise MuscleJaxError("name at least one constant to fit")
+    known = set(params_to_values(params))
+    unknown = [n for n in free if n not in known]
+    if unknown:
+        raise MuscleJaxError(f"unknown constant(s) {unknown} for model {m.name!r}")
+    if len(set(free)) != len(free):
+        raise MuscleJaxError(f"a constant is named twice in {list(free)}")
+    if steps < 1 or starts < 1:
+        raise MuscleJaxError("steps and starts must be at least 1")
+    if optimizer not in ("lbfgs", "adam"):
+        raise MuscleJaxError(f"unknown optimizer {optimizer!r}; choose 'lbfgs' or 'adam'")
+    start_values = [params_to_values(params)[n] for n in free]
+    transform = make_transform(free, start_values)
+    try:
+        z0 = transform.to_z(start_values)
+    except ValueError as exc:
+        raise MuscleJaxError(str(exc)) from None
+    rng = np.random.default_rng(seed)
+    Z = np.stack([z0] + [z0 + rng.normal(0.0, START_SPREAD, len(z0)) for _ in range(starts - 1)])
+    t0 = time.perf_counter()
+    z_best, history, losses, converged, n_steps = _run(
+        m.name,
+        params,
+        batches,
+        transform,
+        Z,
+        opt=(optimizer, learning_rate, steps),
+        stops=(gtol, ftol, patience),
+        dt=dt,
+        progress=progress,
+    )
+    values = [float(v) for v in transform.to_values(jnp.asarray(z_best))]
+    fitted = with_values(params, dict(zip(free, values, strict=True)))
+    return evaluate(
+        m.name,
+        fitted,
+        batches,
+        free,
+        dt=dt,
+        converged=converged,
+        steps=n_steps,
+        seconds=time.perf_counter() - t0,
+        message="converged" if converged else f"stopped after {n_steps} steps without converging",
+        loss_history=history,
+        start_losses=losses,
+    )
+
+
+def evaluate(
+    model: str,
+    params: Params,
+    batches: Sequence[TrialBatch],
+    free: Sequence[str],
+    *,
+    dt: float = DEFAULT_DT,
+    converged: bool = True,
+    steps: int = 0,
+    seconds: float = 0.0,
+    message: str = "",
+    loss_history: Sequence[float] = (),
+    start_losses: Sequence[float] = (),
+) -> FitResult:
+    """The :class:`FitResult` of constants ``params`` on ``batches``: loss, RMSE per trial and in
+    all, and the Gauss-Newton uncertainty of the ``free`` constants."""
+    free = tuple(free)
+    values = {n: params_to_values(params)[n] for n in free}
+    t0 = time.perf_counter()
+    loss = float(weighted_loss(model, params, batches, values, dt=dt))
+    errors = force_errors(model, params, batches, values, dt=dt)
+    all_err = np.concatenate(list(errors.values()))
+    unc = gauss_newton(model, params, batches, free, list(values.values()), dt=dt)
+    if not np.isfinite(loss):
+        converged, message = False, "the loss is not finite at the best point found"
+    return FitResult(
+        model=model,
+        free=free,
+        values=values,
+        params=params,
+        loss=loss,
+        rmse_N=float(np.sqrt(np.mean(all_err**2))),
+        per_trial_rmse_N={k: float(np.sqrt(np.mean(e**2))) for k, e in errors.items()},
+        n_samples=int(all_err.size),
+        converged=bool(converged),
+        steps=steps,
+        seconds=seconds + time.perf_counter() - t0,
+        loss_history=list(loss_history),
+        start_losses=list(start_losses),
+        uncertainty=unc,
+        message=message,
+    )
+
+
+def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, progress):
+    """The optimisation loop over all starts at once; returns the best start's point.
+
+    L-BFGS: optax's L-BFGS direction (``scale_by_lbfgs``) with a backtracking (Armijo) line search
+    run here, one compiled value-and-gradient call per trial step for every start together; a
+    step to a NaN or inf loss is backtracked like any step that does not decrease the loss. Adam:
+    optax's Adam with a cosine-decayed learning rate, a NaN or inf loss stopping the start at
+    its last finite point.
+    """
+    optimizer, learning_rate, steps = opt
+    gtol, ftol, patience = stops
+
+    def loss_fn(z):
+        values = dict(zip(transform.names, transform.to_values(z), strict=True))
+        return weighted_loss(model, params, batches, values, dt=dt)
+
+    value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(loss_fn)))
+    if optimizer == "lbfgs":
+        solver = optax.scale_by_lbfgs()
+    elif optimizer == "adam":
+        schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.01)
+        solver = optax.adam(schedule)
+    else:
+        raise MuscleJaxError(f"unknown optimizer {optimizer!r}; choose 'lbfgs' or 'adam'")
+    direction = jax.jit(jax.vmap(solver.update))
+
+    Z = jnp.asarray(Z)
+    k = Z.shape[0]
+    state = jax.vmap(solver.init)(Z)
+    f, g = (np.asarray(x) for x in value_and_grad(Z))
+    finite = np.isfinite(f) & np.all(np.isfinite(g), axis=1)
+    if not np.any(finite):
+        raise MuscleJaxError("the loss is not finite at the starting constants")
+    done = ~finite
+    quiet = np.zeros(k, int)
+    history: list[float] = [float(np.min(np.where(finite, f, np.inf)))]
+    bar = tqdm(total=steps, desc="fit", unit="step", disable=progress is not True, leave=False)
+    n = 0
+    try:
+        for n in range(1, steps + 1):
+            d, state_next = direction(jnp.asarray(g), state, Z)
+            d = np.asarray(d)
+            if optimizer == "adam":
+                Z_try = np.asarray(Z) + d
+                f_try, g_try = (np.asarray(x) for x in value_and_grad(jnp.asarray(Z_try)))
+                accept = np.isfinite(f_try) & np.all(np.isfinite(g_try), axis=1)
+            else:
+                Z_try, f_try, g_try, accept = _backtrack(value_and_grad, np.asarray(Z), f, g, d)
+            accept &= ~done
+            rel = np.abs(f - f_try) / np.maximum(np.abs(f_try), 1e-300)
+            quiet = np.where(accept & (rel < ftol), quiet + 1, 0)
+            Z = jnp.asarray(np.where(accept[:, None], Z_try, np.asarray(Z)))
+            f = np.where(accept, f_try, f)
+            g = np.where(accept[:, None], g_try, g)
+            state = jax.tree_util.tree_map(partial(_keep, accept), state_next, state)
+            small_grad = np.linalg.norm(g, axis=1) < gtol
+            done |= ~accept | small_grad | (quiet >= patience)
+            history.append(float(np.min(np.where(np.isfinite(f), f, np.inf))))
+            bar.update(1)
+            bar.set_postfix(loss=f"{history[-1]:.4g}")
+            if callable(progress):
+                progress(n, history[-1])
+            if np.all(done):
+                break
+    finally:
+        bar.close()
+    f = np.where(np.isfinite(f), f, np.inf)
+    i = int(np.argmin(f))
+    converged = bool(np.linalg.norm(g[i]) < gtol or quiet[i] >= patience)
+    return np.asarray(Z)[i], history, [float(x) for x in f], converged, n
+
+
+#: Armijo constant and the most halvings of the line search.
+_ARMIJO = 1e-4
+_HALVINGS = 30
+
+
+def _backtrack(value_and_grad, Z, f, g, d):
+    """Backtracking line search along ``-d`` for every start: halve the step until the loss is
+    finite and decreases by the Armijo condition. Returns the trial points, their losses and
+    gradients, and which starts found an acceptable step."""
+    k = len(f)
+    alpha = np.ones(k)
+    slope = np.sum(g * d, axis=1)
+    accepted = np.zeros(k, bool)
+    Z_new, f_new, g_new = Z.copy(), f.copy(), g.copy()
+    for _ in range(_HALVINGS):
+        Z_try = Z - alpha[:, None] * d
+        f_try, g_try = (np.asarray(x) for x in value_and_grad(jnp.asarray(Z_try)))
+        ok = (
+            ~accepted
+            & np.isfinite(f_try)
+            & np.all(np.isfinite(g_try), axis=1)
+            & (f_try <= f - _ARMIJO * alpha * slope)
+        )
+        Z_new[ok], f_new[ok], g_new[ok] = Z_try[ok], f_try[ok], g_try[ok]
+        accepted |= ok
+        if np.all(accepted):
+            break
+        alpha = np.where(accepted, alpha, 0.5 * alpha)
+    return Z_new, f_new, g_new, accepted
+
+
+def _keep(accept, new, old):
+    """``new`` for the starts whose step was accepted, ``old`` for the others."""
+    mask = np.reshape(accept, (len(accept),) + (1,) * (np.ndim(new) - 1))
+    return jnp.where(mask, new, old)

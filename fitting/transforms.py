@@ -1,0 +1,81 @@
+"""Constraint transforms: the optimiser works on unconstrained, well-scaled variables ``z``.
+
+Per constant, by the sign its name requires (:mod:`muscle_jax.params`):
+
+- decay rates (``T_ec``, ``T_co``, ``a``, ``b``, ``c``): ``value = -exp(z)``, always negative;
+- positive or non-negative constants (``xi_ec``, ``F_o``, ``fv_vmax``, ...): ``value = exp(z)``;
+- any other constant (amplitudes such as ``A``-``D``, slopes of Eq 6): ``value = scale z`` with
+  ``scale`` the magnitude of its starting value (1 if that is zero), so that ``z`` is of order 1.
+
+The logarithmic maps make a relative change of a constant one unit of ``z`` whatever its size.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from muscle_jax.params import NEGATIVE, NON_NEGATIVE, POSITIVE
+
+
+class Transform(NamedTuple):
+    """The map between unconstrained ``z`` (a vector) and the named free constants."""
+
+    names: tuple[str, ...]
+    kinds: tuple[str, ...]  # "negative", "positive" or "linear", per name
+    scales: tuple[float, ...]
+
+    def to_values(self, z):
+        """Constrained values (a vector, in the constants' own units) from ``z``."""
+        out = []
+        for i, (kind, scale) in enumerate(zip(self.kinds, self.scales, strict=True)):
+            if kind == "negative":
+                out.append(-jnp.exp(z[i]))
+            elif kind == "positive":
+                out.append(jnp.exp(z[i]))
+            else:
+                out.append(scale * z[i])
+        return jnp.stack(out)
+
+    def to_z(self, values) -> np.ndarray:
+        """Unconstrained ``z`` from values; raises ``ValueError`` for a value of the wrong sign."""
+        z = []
+        for name, kind, scale, v in zip(self.names, self.kinds, self.scales, values, strict=True):
+            v = float(v)
+            if kind == "negative":
+                if not v < 0:
+                    raise ValueError(f"{name} must be negative to be fitted, got {v}")
+                z.append(np.log(-v))
+            elif kind == "positive":
+                if not v > 0:
+                    raise ValueError(f"{name} must be positive to be fitted, got {v}")
+                z.append(np.log(v))
+            else:
+                z.append(v / scale)
+        return np.asarray(z, dtype=float)
+
+    def dvalue_dz(self, z) -> np.ndarray:
+        """Diagonal Jacobian ``d value / d z`` (for standard errors in the constants' units)."""
+        v = np.asarray(self.to_values(jnp.asarray(z)))
+        return np.array(
+            [
+                vi if k != "linear" else s
+                for vi, k, s in zip(v, self.kinds, self.scales, strict=True)
+            ]
+        )
+
+
+def make_transform(names, start_values) -> Transform:
+    """The transform for free constants ``names`` starting at ``start_values``."""
+    kinds, scales = [], []
+    for name, v in zip(names, start_values, strict=True):
+        if name in NEGATIVE:
+            kinds.append("negative")
+        elif name in POSITIVE or name in NON_NEGATIVE:
+            kinds.append("positive")
+        else:
+            kinds.append("linear")
+        scales.append(abs(float(v)) if float(v) != 0 else 1.0)
+    return Transform(tuple(names), tuple(kinds), tuple(scales))

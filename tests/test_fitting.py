@@ -1,0 +1,157 @@
+"""The fitting layer: parameter recovery, loss gradients, masks, identifiability."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import muscle_jax as mj
+from fitting import fit, make_batches, make_transform, weighted_loss
+from fitting.loss import batch_params
+from muscle_jax.datasets import Dataset, Trial
+from muscle_jax.params import with_values
+
+RAMPS = (mj.Ramp(-27.0), mj.Ramp(8.0), mj.Ramp(-35.0, after=0.6), mj.Ramp(8.0, after=0.6))
+
+
+def synthetic(model, params, ramps=RAMPS, noise=0.0, seed=0):
+    """A dataset simulated from known constants (lengths of the ramps' own recordings)."""
+    t_end = max(r.t_end for r in ramps)
+    res = mj.isokinetic_sweep(model, params, list(ramps))
+    rng = np.random.default_rng(seed)
+    trials = []
+    for i, r in enumerate(ramps):
+        full = mj.isokinetic(r, muscle=params.muscle, t_end=t_end)
+        n = round(r.t_end / full.sample_dt) + 1
+        proto = mj.Protocol(full.time[:n], full.l_m[:n], full.stimulation[:n], full.sample_dt)
+        force = np.asarray(res.traces.F[i, :n]) + noise * rng.normal(size=n)
+        info = {"kind": "isokinetic", "velocity_mm_s": r.velocity, "after_s": r.after}
+        trials.append(Trial(f"t{i}", None, proto, force, info))
+    return Dataset("rat GM", 30.0, "simulated in the test", True, {}, tuple(trials))
+
+
+def _off(params, names, factor=1.3):
+    return with_values(params, {n: factor * float(getattr(params.history, n)) for n in names})
+
+
+@pytest.mark.parametrize(
+    "model, free", [("mh", ("T_ec", "T_co")), ("ed", ("A", "B", "C", "D", "xi_ec"))]
+)
+def test_parameter_recovery_from_noise_free_traces(model, free, default_params):
+    true = default_params[model]
+    data = synthetic(model, true)
+    start = _off(true, free)
+    result = fit(model, start, make_batches(data, start), free, steps=100)
+    assert result.converged, result.message
+    for name in free:
+        assert result.values[name] == pytest.approx(float(getattr(true.history, name)), rel=0.01)
+    assert result.rmse_N < 1e-4
+    # The two fast kernel terms (time constants 7 ms and 2 ms) act almost alike on these ramps:
+    # the fit must say so, with the number, rather than present them as independent results.
+    flagged = result.uncertainty.unidentifiable
+    assert set(flagged) <= {"B", "C"}
+    for name, why in flagged.items():
+        assert "correlation" in why and np.isfinite(result.uncertainty.stderr[name])
+
+
+def test_noisy_fit_covers_the_truth_within_three_standard_errors(default_params):
+    true = default_params["mh"]
+    data = synthetic("mh", true, ramps=RAMPS[:2], noise=0.02, seed=3)
+    start = _off(true, ("T_ec", "T_co"), 0.8)
+    result = fit("mh", start, make_batches(data, start), ("T_ec", "T_co"), steps=60)
+    assert result.converged
+    for name in ("T_ec", "T_co"):
+        se = result.uncertainty.stderr[name]
+        assert 0 < se < 0.5 * abs(float(getattr(true.history, name)))
+        assert abs(result.values[name] - float(getattr(true.history, name))) < 3 * se
+    assert result.rmse_N == pytest.approx(0.02, rel=0.15)
+    assert result.uncertainty.residual_sd == pytest.approx(0.02, rel=0.15)
+
+
+def test_confounded_constants_are_reported_not_identifiable(default_params):
+    # With f_co = 0, x_offset enters only through H_ec = f_ec (l/l_oce - x_offset) + h_ec, so
+    # h_ec and x_offset move the force along one direction only.
+    true = default_params["mh"]
+    true = true._replace(history=true.history._replace(f_co=0.0))
+    data = synthetic("mh", true, ramps=RAMPS[1:2])
+    result = fit("mh", true, make_batches(data, true), ("h_ec", "x_offset"), steps=3)
+    unident = result.uncertainty.unidentifiable
+    assert set(unident) == {"h_ec", "x_offset"}
+    assert all("ill-conditioned" in why or "correlation" in why for why in unident.values())
+    assert all(np.isinf(result.uncertainty.stderr[n]) for n in ("h_ec", "x_offset"))
+
+
+def _z_loss(model, params, batches, names):
+    tr = make_transform(names, [float(getattr(params.history, n)) for n in names])
+
+    @jax.jit
+    def loss(z):
+        values = dict(zip(names, tr.to_values(z), strict=True))
+        return weighted_loss(model, params, batches, values)
+
+    return loss, jnp.asarray(tr.to_z([float(getattr(params.history, n)) for n in names]))
+
+
+def test_loss_gradient_matches_finite_differences_in_unconstrained_variables(default_params):
+    true = default_params["ed"]
+    data = synthetic("ed", true, ramps=RAMPS[:2], noise=0.02)
+    names = ("A", "D", "xi_ec", "a")
+    start = with_values(true, {"A": 2.0, "D": 0.3, "xi_ec": 2.5, "a": -4.0})
+    loss, z = _z_loss("ed", start, make_batches(data, start), names)
+    grad = np.asarray(jax.grad(loss)(z))
+    for i, name in enumerate(names):
+        h = 1e-5
+        e = jnp.zeros_like(z).at[i].set(h)
+        fd = (float(loss(z + e)) - float(loss(z - e))) / (2 * h)
+        assert grad[i] == pytest.approx(fd, rel=1e-4), name
+
+
+def test_padding_a_trial_changes_neither_loss_nor_gradient(default_params):
+    true = default_params["mh"]
+    data = synthetic("mh", true, ramps=RAMPS[:1], noise=0.02)
+    (trial,) = data.trials
+    proto = trial.protocol
+    extra = 150
+    time = np.concatenate([proto.time, proto.time[-1] + proto.sample_dt * np.arange(1, extra + 1)])
+    padded = mj.Protocol(
+        time,
+        np.concatenate([proto.l_m, np.full(extra, proto.l_m[-1])]),
+        np.concatenate([proto.stimulation, np.zeros(extra)]),
+        proto.sample_dt,
+    )
+    # A second trial forces the first into a padded bucket of 501 samples.
+    long_trial = Trial("long", None, padded, np.concatenate([trial.force, np.ones(extra)]), {})
+    alone = make_batches(data, true)
+    together = make_batches(Dataset("m", None, "", True, {}, (trial, long_trial)), true)
+    assert together[0].force.shape == (2, len(time))
+    names = ("T_ec", "T_co")
+
+    def loss_and_grad(batches, index):
+        def f(theta):
+            values = dict(zip(names, theta, strict=True))
+            b = batches[0]
+            err = (
+                mj.sweep("mh", batch_params(true, b, values), b.protocols, over="both").F - b.force
+            )
+            w = b.weights[index]
+            return jnp.sum(w * err[index] ** 2) / jnp.sum(w)
+
+        return jax.value_and_grad(f)(jnp.asarray([-5.0, -2.5]))
+
+    v1, g1 = loss_and_grad(alone, 0)
+    v2, g2 = loss_and_grad(together, 0)
+    assert float(v1) == pytest.approx(float(v2), rel=1e-12)
+    np.testing.assert_allclose(g1, g2, rtol=1e-10)
+    assert float(jnp.sum(together[0].mask[0])) == len(proto.time)
+
+
+def test_fit_refuses_bad_requests(default_params):
+    true = default_params["mh"]
+    data = synthetic("mh", true, ramps=RAMPS[:1])
+    batches = make_batches(data, true)
+    with pytest.raises(mj.MuscleJaxError, match="unknown constant"):
+        fit("mh", true, batches, ("T_xx",))
+    with pytest.raises(mj.MuscleJaxError, match="at least one"):
+        fit("mh", true, batches, ())
+    with pytest.raises(mj.MuscleJaxError, match="optimizer"):
+        fit("mh", true, batches, ("T_ec",), optimizer="newton")
