@@ -1,9 +1,11 @@
-"""The ``muscle-jax`` command: simulate isokinetic contractions and write their CSV and PNG files.
+"""The ``muscle-jax`` command: simulate isokinetic contractions, and fit model constants to
+measured force traces.
 
-A thin layer over the library: it parses the arguments, calls
-:func:`muscle_jax.isokinetic_sweep`, and writes :mod:`muscle_jax.io` tables and
-:mod:`muscle_jax.plotting` figures. Outputs are written to a temporary sibling of the output
-folder and moved into it only once all of them are complete.
+A thin layer over the library, and the one place where the simulator and the fitting layer meet:
+it parses the arguments, calls :func:`muscle_jax.isokinetic_sweep` or :func:`fitting.fit`, and
+writes :mod:`muscle_jax.io` tables, JSON and :mod:`muscle_jax.plotting` figures. Outputs are
+written to a temporary sibling of the output folder and moved into it only once all of them are
+complete.
 
 Exit status: 0 on success, 1 when files cannot be written, 2 for bad input (bad arguments,
 parameter sets or protocols), 130 when interrupted.
@@ -25,11 +27,16 @@ from typing import Any
 
 import jax
 
+from fitting.loss import make_batches, predict
+from fitting.optimize import FitResult, fit
+from fitting.recipes import PAPER_RECIPES, run_recipe
+from muscle_jax.datasets import Dataset, load_dataset
 from muscle_jax.errors import MuscleJaxError
+from muscle_jax.files import write_text_atomic
 from muscle_jax.io import write_sweep_csv, write_trace_csv
 from muscle_jax.models import MODELS
-from muscle_jax.params import DEFAULT_SETS, load_params
-from muscle_jax.plotting import plot_sweep, plot_trace, save_figure
+from muscle_jax.params import DEFAULT_SETS, load_params, params_document
+from muscle_jax.plotting import plot_fit, plot_sweep, plot_trace, save_figure
 from muscle_jax.protocols import Ramp
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.sweep import SweepRow, isokinetic_sweep
@@ -38,7 +45,19 @@ PROG = "muscle-jax"
 #: Ramp velocities of the paper's Fig. 3 (mm/s), the default of ``muscle-jax sweep``.
 FIG3_VELOCITIES = (-60.0, -45.0, -27.0, -15.0, -8.0, 4.0, 8.0)
 #: The files each command writes into its output folder.
-RESULT_FILES = {"simulate": ("trace.csv", "trace.png"), "sweep": ("sweep.csv", "sweep.png")}
+RESULT_FILES = {
+    "simulate": ("trace.csv", "trace.png"),
+    "sweep": ("sweep.csv", "sweep.png"),
+    "fit": ("fit.json", "params.json", "fit.png"),
+}
+#: The constants ``muscle-jax fit`` frees when ``--free`` is not given.
+DEFAULT_FREE = {
+    "h": ("fv_k", "fv_vmax", "fv_c_ec", "fv_b_ec"),
+    "mh": ("T_ec", "T_co"),
+    "ed": ("A", "B", "C", "D", "xi_ec"),
+}
+#: The built-in reference dataset (synthetic rat GM traces), the default of ``muscle-jax fit``.
+REFERENCE_DATA = Path(__file__).resolve().parents[1] / "data" / "rat_gm"
 #: Options whose value may be a negative number that argparse would take for an option.
 _VALUE_OPTIONS = ("--velocity", "--velocities", "--amplitude", "--duration", "--after", "--dt")
 
@@ -137,6 +156,51 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated MTC ramp velocities (mm/s; default %(default)s, the paper's Fig. 3)",
     )
     _add_common(sweep, "sweep")
+
+    fit_cmd = commands.add_parser(
+        "fit",
+        allow_abbrev=False,
+        help="fit model constants to measured force traces: fit.json, params.json, fit.png",
+        description="Fit the free constants of a model to the force traces of a dataset by "
+        "backpropagating through whole contractions; write the fitted constants with standard "
+        "errors (fit.json), a parameter file the simulator loads (params.json) and measured "
+        "against fitted traces (fit.png).",
+    )
+    fit_cmd.add_argument("--model", required=True, choices=sorted(MODELS), help="history model")
+    fit_cmd.add_argument(
+        "--data",
+        type=Path,
+        metavar="DIR",
+        help="dataset folder (docs/datasets.md; default: the built-in synthetic rat GM set)",
+    )
+    fit_cmd.add_argument(
+        "--free",
+        metavar="NAMES",
+        help="comma-separated constants to fit (default: "
+        + "; ".join(f"{m}: {','.join(f)}" for m, f in sorted(DEFAULT_FREE.items()))
+        + ")",
+    )
+    fit_cmd.add_argument(
+        "--params", metavar="NAME|FILE", help="starting and fixed constants (default: the model's)"
+    )
+    fit_cmd.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
+    fit_cmd.add_argument(
+        "--steps", type=int, default=100, help="most optimiser steps (%(default)s)"
+    )
+    fit_cmd.add_argument(
+        "--starts", type=int, default=1, help="starts run together, best kept (%(default)s)"
+    )
+    fit_cmd.add_argument("--seed", type=int, default=0, help="seed of the extra starts")
+    fit_cmd.add_argument(
+        "--recipe",
+        choices=("paper",),
+        help="the paper's staged procedure instead of one fit (MH: T_co, then T_ec; ED: A-D, "
+        "then xi_ec)",
+    )
+    fit_cmd.add_argument("--dt", type=float, default=DEFAULT_DT, metavar="S", help="time step (s)")
+    fit_cmd.add_argument("--out", type=Path, metavar="DIR", help="output folder (out/fit-<model>)")
+    fit_cmd.add_argument("--force", action="store_true", help="overwrite earlier results")
+    fit_cmd.add_argument("--json", action="store_true", help="print fit.json on stdout too")
     return parser
 
 
@@ -295,6 +359,145 @@ def _run_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _finite_tree(obj):
+    """``obj`` with every non-finite float replaced by ``None`` (JSON has no inf or NaN)."""
+    if isinstance(obj, dict):
+        return {k: _finite_tree(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_tree(v) for v in obj]
+    if isinstance(obj, float):
+        return _finite(obj)
+    return obj
+
+
+def fit_document(result: FitResult, *, data: str, command: str, extra: dict) -> dict:
+    """The contents of ``fit.json`` (units: the constants' own, forces in N)."""
+    u = result.uncertainty
+    return _finite_tree(
+        {
+            "model": result.model,
+            "free": list(result.free),
+            "parameters": result.values,
+            "stderr": u.stderr,
+            "correlation": u.correlation,
+            "not_identifiable": u.unidentifiable,
+            "condition_number": u.condition,
+            "loss": result.loss,
+            "rmse_N": result.rmse_N,
+            "per_trial_rmse_N": result.per_trial_rmse_N,
+            "n_samples": result.n_samples,
+            "converged": result.converged,
+            "message": result.message,
+            "steps": result.steps,
+            "seconds": result.seconds,
+            "data": data,
+            "command": command,
+            **extra,
+        }
+    )
+
+
+def _fitted_traces(model: str, result: FitResult, dataset: Dataset, dt: float):
+    """Time, measured and fitted force of each trial the fit used."""
+    used = [t for t in dataset.trials if t.id in result.per_trial_rmse_N]
+    data = Dataset(
+        dataset.muscle,
+        dataset.temperature_C,
+        dataset.provenance,
+        dataset.synthetic,
+        dataset.subjects,
+        tuple(used),
+    )
+    time, measured, fitted = {}, {}, {}
+    for b in make_batches(data, result.params):
+        force = jax.device_get(predict(model, result.params, b, {}, dt=dt))
+        for i, trial_id in enumerate(b.ids):
+            n = int(b.mask[i].sum())
+            time[trial_id] = b.protocols.time[i][:n]
+            measured[trial_id] = b.force[i][:n]
+            fitted[trial_id] = force[i][:n]
+    return [t.id for t in used], time, measured, fitted
+
+
+def _run_fit(args: argparse.Namespace) -> int:
+    data_dir = args.data if args.data is not None else REFERENCE_DATA
+    dataset = load_dataset(data_dir)
+    params_name = args.params if args.params is not None else DEFAULT_SETS[args.model]
+    params = load_params(args.params, model=args.model)
+    out = args.out if args.out is not None else Path("out") / f"fit-{args.model}"
+    if args.recipe and args.free:
+        raise UsageError("--free and --recipe exclude each other: the recipe names its constants")
+    if args.recipe and args.model not in PAPER_RECIPES:
+        raise UsageError(f"--recipe paper: the paper gives no procedure for model {args.model!r}")
+    _check_out(out, RESULT_FILES["fit"], args.force)
+    options = {
+        "optimizer": args.optimizer,
+        "steps": args.steps,
+        "starts": args.starts,
+        "seed": args.seed,
+        "progress": sys.stderr.isatty(),
+    }
+    if args.recipe:
+        result, _ = run_recipe(args.model, params, dataset, dt=args.dt, **options)
+    else:
+        free = [n.strip() for n in (args.free or ",".join(DEFAULT_FREE[args.model])).split(",")]
+        batches = make_batches(dataset, params)
+        result = fit(args.model, params, batches, [n for n in free if n], dt=args.dt, **options)
+    command = " ".join([PROG, *args.argv])
+    extra = {
+        "params": str(params_name),
+        "optimizer": args.optimizer,
+        "starts": args.starts,
+        "seed": args.seed,
+        "recipe": args.recipe,
+        "dt_s": args.dt,
+    }
+    doc = fit_document(result, data=str(data_dir), command=command, extra=extra)
+    provenance = {
+        "command": command,
+        "data": str(data_dir),
+        "synthetic_data": dataset.synthetic,
+        "free": list(result.free),
+        "loss": result.loss,
+        "rmse_N": result.rmse_N,
+        "stderr": doc["stderr"],
+        "converged": result.converged,
+    }
+    params_text = params_document(
+        result.params,
+        name="params",
+        model=args.model,
+        description=f"Constants fitted by `{command}`.",
+        provenance=provenance,
+    )
+    ids, time, measured, fitted = _fitted_traces(args.model, result, dataset, args.dt)
+    title = f"{args.model.upper()} fit to {Path(data_dir).name}: RMSE {result.rmse_N:.4f} N"
+    files = _write_outputs(
+        out,
+        {
+            "fit.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),
+            "params.json": lambda path: write_text_atomic(path, params_text),
+            "fit.png": lambda path: save_figure(
+                plot_fit(ids, time, measured, fitted, title=title), path
+            ),
+        },
+    )
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(
+            f"{args.model.upper()} fit to {data_dir} ({result.n_samples} samples): {result.message}"
+        )
+        for name in result.free:
+            se = result.uncertainty.stderr[name]
+            print(f"  {name:>8} = {result.values[name]:12.6g}  +- {se:.3g}")
+        for name, why in result.uncertainty.unidentifiable.items():
+            print(f"  warning: {name} is not identifiable from these data: {why}")
+        print(f"  RMSE {result.rmse_N:.4f} N in {result.steps} steps, {result.seconds:.1f} s")
+        print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
 def _error(message: str) -> None:
     print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr)
 
@@ -303,10 +506,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run ``muscle-jax`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     parser = build_parser()
     try:
-        args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None else argv))
+        argv = list(sys.argv[1:] if argv is None else argv)
+        args = parser.parse_args(_attach_negative_values(argv))
     except SystemExit as exc:
         return 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 2
-    run = {"simulate": _run_simulate, "sweep": _run_sweep}[args.command]
+    args.argv = argv
+    run = {"simulate": _run_simulate, "sweep": _run_sweep, "fit": _run_fit}[args.command]
     try:
         return run(args)
     except (MuscleJaxError, UsageError) as exc:

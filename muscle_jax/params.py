@@ -196,13 +196,28 @@ def save_params(
     never leaves a partial file.
     """
     path = Path(path)
+    text = params_document(
+        params, name=path.stem, model=model, description=description, provenance=provenance
+    )
+    write_text_atomic(path, text)
+    return path
+
+
+def params_document(
+    params: Params,
+    *,
+    name: str,
+    model: str,
+    description: str = "",
+    provenance: dict[str, Any] | None = None,
+) -> str:
+    """The JSON text of a self-contained parameter file (what :func:`save_params` writes)."""
     doc: dict[str, Any] = {
-        "name": path.stem,
+        "name": name,
         "model": _model(model).name,
         "description": description,
         "values": params_to_values(params),
     }
     if provenance:
         doc["provenance"] = provenance
-    write_text_atomic(path, json.dumps(doc, indent=2) + "\n")
-    return path
+    return json.dumps(doc, indent=2) + "\n"

@@ -108,3 +108,39 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     with atomic_open(path, binary=True) as fh:
         fig.savefig(fh, format="png", dpi=120)
     return Path(path)
+
+
+def plot_fit(ids, time, measured, fitted, *, title: str) -> Figure:
+    """Measured and fitted force of every trial, one panel each, with the residual below it.
+
+    ``time``, ``measured`` and ``fitted`` map each trial id to its samples (s, N, N).
+    """
+    ids = list(ids)
+    n = len(ids)
+    cols = int(np.ceil(np.sqrt(n)))
+    rows = int(np.ceil(n / cols))
+    fig = _figure(2.6 * cols, 2.9 * rows)
+    fig.suptitle(title)
+    grid = fig.add_gridspec(2 * rows, cols, height_ratios=[3, 1] * rows)
+    for i, trial_id in enumerate(ids):
+        r, c = divmod(i, cols)
+        ax = fig.add_subplot(grid[2 * r, c])
+        ax_res = fig.add_subplot(grid[2 * r + 1, c], sharex=ax)
+        t = np.asarray(time[trial_id])
+        f_meas = np.asarray(measured[trial_id])
+        f_fit = np.asarray(fitted[trial_id])
+        ax.plot(t, f_meas, color="0.5", linewidth=0.8, label="measured")
+        ax.plot(t, f_fit, color="C3", linewidth=1.0, label="fitted")
+        ax.set_title(trial_id, fontsize="small")
+        ax.tick_params(labelbottom=False, labelsize="x-small")
+        ax_res.plot(t, f_fit - f_meas, color="C0", linewidth=0.6)
+        ax_res.axhline(0.0, color="0.7", linewidth=0.6)
+        ax_res.tick_params(labelsize="x-small")
+        if c == 0:
+            ax.set_ylabel("force (N)", fontsize="small")
+            ax_res.set_ylabel("residual (N)", fontsize="x-small")
+        if r == rows - 1 or i + cols >= n:
+            ax_res.set_xlabel("time (s)", fontsize="small")
+        if i == 0:
+            ax.legend(fontsize="x-small", loc="best")
+    return fig

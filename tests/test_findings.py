@@ -106,15 +106,15 @@ def test_5_ed_depression_turns_permanent_set_by_D(fig5a, default_params):
     p = default_params["ed"]
     diff = np.asarray(tr.F[0] - ref.F[0])
     end = round(ramp.stim_off / 1e-3)
-    last = diff[end - 300 : end + 1]
-    assert np.ptp(last) < 0.1 * abs(last[-1]), "steady over the last 300 ms"
+    # Over the last 300 ms the depression decays at a rate far below MH's T_co: it has become
+    # permanent rather than transient.
+    rate = np.log(diff[end - 300] / diff[end]) / 0.3
+    assert diff[end] < -0.02 * p.muscle.F_o
+    assert abs(rate) < 0.25 * abs(default_params["mh"].history.T_co), rate
     # What the permanent term alone predicts: F_o Q D (X_D - X_D of the isometric reference).
     Q = float(tr.Q[0, end])
-    permanent = (
-        p.muscle.F_o * Q * p.history.D * float(tr.history.X_D[0, end] - ref.history.X_D[0, end])
-    )
-    assert last[-1] == pytest.approx(permanent, rel=0.1)
-    assert last[-1] < -0.05 * p.muscle.F_o
+    dX_D = float(tr.history.X_D[0, end] - ref.history.X_D[0, end])
+    assert diff[end] == pytest.approx(p.muscle.F_o * Q * p.history.D * dX_D, rel=0.1)
 
 
 def test_6_ed_traces_a_force_velocity_curve(fig3, default_params):

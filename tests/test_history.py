@@ -34,15 +34,21 @@ def test_ed_filters_equal_direct_convolution(history):
 
     _, dF = jax.lax.scan(body, ed_history_init(), (jnp.asarray(Q), jnp.asarray(dl)))
 
-    # Eq 8 summed directly: every step i adds Q_i xi_i dl_i K(t_n - t_i) from then on.
+    # Eq 8 summed directly: the CE length changes at a constant rate within each step, so step i
+    # adds Q_i xi_i dl_i times the kernel averaged over that step, here by midpoint quadrature.
     n = len(dl)
     xi = np.where(dl > 0, c.xi_ec, c.xi_co)
+    s = (np.arange(400) + 0.5) / 400 * DT
+
+    def K(tau):
+        return c.D + c.C * np.exp(c.c * tau) + c.B * np.exp(c.b * tau) + c.A * np.exp(c.a * tau)
+
     expected = np.empty(n)
     for k in range(n):
-        tau = (k - np.arange(k + 1)) * DT
-        K = c.D + c.C * np.exp(c.c * tau) + c.B * np.exp(c.b * tau) + c.A * np.exp(c.a * tau)
-        expected[k] = Q[k] * np.sum(Q[: k + 1] * xi[: k + 1] * dl[: k + 1] * K)
-    np.testing.assert_allclose(np.asarray(dF), expected, rtol=1e-10, atol=1e-14)
+        lag = (k - np.arange(k + 1)) * DT
+        K_step = K(lag[:, None] + s[None, :]).mean(axis=1)
+        expected[k] = Q[k] * np.sum(Q[: k + 1] * xi[: k + 1] * dl[: k + 1] * K_step)
+    np.testing.assert_allclose(np.asarray(dF), expected, rtol=1e-6, atol=1e-12)
 
 
 def test_mh_accumulators_equal_explicit_sum(history):

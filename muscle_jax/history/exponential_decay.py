@@ -67,13 +67,24 @@ def ed_gain(c: EDConstants, dl_hat):
     return jnp.where(dl_hat > 0, c.xi_ec, c.xi_co)
 
 
+def step_weight(k, dt):
+    """``(1 - exp(k dt)) / (-k dt)``: the weight of a length change spread evenly over one step in
+    a filter of rate ``k`` (1 for ``k dt -> 0``)."""
+    x = k * dt
+    small = jnp.abs(x) < 1e-8
+    x_safe = jnp.where(small, -1.0, x)
+    return jnp.where(small, 1.0 + 0.5 * x, jnp.expm1(x_safe) / x_safe)
+
+
 def ed_induce(c: EDConstants, h: EDHistory, Q, dl_hat, dt) -> EDHistory:
-    """One step of the Prony filters: decay by ``exp(k dt)``, then add ``Q xi_j dl``."""
+    """One step of the Prony filters: decay by ``exp(k dt)``, then add ``Q xi_j dl`` weighted by
+    :func:`step_weight`, the exact convolution of Eq 8 for a CE length that changes at a constant
+    rate within the step."""
     added = Q * ed_gain(c, dl_hat) * dl_hat
     return EDHistory(
-        X_a=jnp.exp(c.a * dt) * h.X_a + added,
-        X_b=jnp.exp(c.b * dt) * h.X_b + added,
-        X_c=jnp.exp(c.c * dt) * h.X_c + added,
+        X_a=jnp.exp(c.a * dt) * h.X_a + step_weight(c.a, dt) * added,
+        X_b=jnp.exp(c.b * dt) * h.X_b + step_weight(c.b, dt) * added,
+        X_c=jnp.exp(c.c * dt) * h.X_c + step_weight(c.c, dt) * added,
         X_D=h.X_D + added,
     )
 
