@@ -10,7 +10,13 @@ from muscle_jax.models.hill import HillConstants
 from muscle_jax.params import params_to_values
 
 #: The model each built-in set is loaded for.
-BUILTIN_MODELS = {"rat_gm": "h", "mh_table1": "mh", "ed_table2": "ed", "ed_default": "ed"}
+BUILTIN_MODELS = {
+    "rat_gm": "h",
+    "mh_table1": "mh",
+    "ed_table2": "ed",
+    "ed_default": "ed",
+    "ed_provisional": "ed",
+}
 
 
 def _write(path, doc):
@@ -28,7 +34,7 @@ def _mh_file(tmp_path, name="set.json", **overrides):
     return _write(tmp_path / name, {"model": "mh", "values": values})
 
 
-def test_builtin_names_are_the_four_shipped_sets():
+def test_builtin_names_are_the_shipped_sets():
     assert mj.builtin_names() == sorted(BUILTIN_MODELS)
 
 
