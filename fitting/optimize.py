@@ -3,15 +3,19 @@ together with ``vmap``, the best kept.
 
 Stopping: when the gradient norm (in the unconstrained variables) falls below ``gtol``, or the
 loss changes by less than ``ftol`` relative to itself over ``patience`` successive steps, or
-after ``steps`` steps. A start whose loss turns NaN or inf stops there and keeps its last finite
-point.
+after ``steps`` steps. A trial step to a NaN or inf loss is halved until the loss is finite; a
+start for which no halving helps stops at its last good point (``converged`` false, with a
+message). The loop state can be checkpointed after every step and resumed.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
 import time
 from collections.abc import Callable, Sequence
 from functools import partial
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -24,6 +28,7 @@ from fitting.loss import TrialBatch, force_errors, weighted_loss
 from fitting.transforms import Transform, make_transform
 from fitting.uncertainty import Uncertainty, gauss_newton
 from muscle_jax.errors import MuscleJaxError
+from muscle_jax.files import atomic_open
 from muscle_jax.models import Params
 from muscle_jax.params import params_to_values, with_values
 from muscle_jax.simulate import DEFAULT_DT, resolve_model
@@ -69,6 +74,8 @@ def fit(
     patience: int = 3,
     dt: float = DEFAULT_DT,
     progress: bool | Callable[[int, float], Any] = False,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
 ) -> FitResult:
     """Fit the constants named in ``free`` (all others fixed at ``params``) to ``batches``.
 
@@ -83,6 +90,9 @@ def fit(
       starts: number of starts, the first at ``params``, the others spread around it
         (:data:`START_SPREAD`, drawn with ``seed``); all run together, the best is kept.
       progress: ``True`` for a progress bar on stderr, or a callable ``(step, best_loss)``.
+      checkpoint: a file to which the optimiser state is written after every step (atomically).
+      resume: continue from ``checkpoint`` if it holds a checkpoint of this same fit; the result
+        is the same as that of an uninterrupted run.
     """
     m = resolve_model(model)
     free = tuple(free)
@@ -107,7 +117,7 @@ def fit(
     rng = np.random.default_rng(seed)
     Z = np.stack([z0] + [z0 + rng.normal(0.0, START_SPREAD, len(z0)) for _ in range(starts - 1)])
     t0 = time.perf_counter()
-    z_best, history, losses, converged, n_steps = _run(
+    z_best, history, losses, converged, n_steps, message = _run(
         m.name,
         params,
         batches,
@@ -117,6 +127,7 @@ def fit(
         stops=(gtol, ftol, patience),
         dt=dt,
         progress=progress,
+        checkpoint=None if checkpoint is None else (checkpoint, resume),
     )
     values = [float(v) for v in transform.to_values(jnp.asarray(z_best))]
     fitted = with_values(params, dict(zip(free, values, strict=True)))
@@ -129,7 +140,7 @@ def fit(
         converged=converged,
         steps=n_steps,
         seconds=time.perf_counter() - t0,
-        message="converged" if converged else f"stopped after {n_steps} steps without converging",
+        message=message,
         loss_history=history,
         start_losses=losses,
     )
@@ -179,14 +190,86 @@ def evaluate(
     )
 
 
-def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, progress):
+class _Loop(NamedTuple):
+    """Everything the optimisation loop carries from step to step (and a checkpoint holds)."""
+
+    n: int
+    Z: np.ndarray
+    f: np.ndarray
+    g: np.ndarray
+    done: np.ndarray
+    quiet: np.ndarray
+    failed: np.ndarray
+    history: list[float]
+    state: Any
+
+
+def _fingerprint(model, batches, transform: Transform, Z0, opt, stops, dt) -> str:
+    """A digest of everything that determines a fit's path, so that a checkpoint is resumed
+    only by the same fit."""
+    h = hashlib.sha256()
+    h.update(repr((model, transform, opt, stops, dt)).encode())
+    h.update(np.ascontiguousarray(Z0, dtype=float).tobytes())
+    for b in batches:
+        for leaf in jax.tree_util.tree_leaves(b):
+            h.update(np.ascontiguousarray(np.asarray(leaf, dtype=float)).tobytes())
+    return h.hexdigest()
+
+
+def _save_checkpoint(path: Path, loop: _Loop, fingerprint: str) -> None:
+    leaves = jax.tree_util.tree_leaves(loop.state)
+    arrays: dict[str, Any] = {f"state_{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays |= {
+        "fingerprint": np.asarray(fingerprint),
+        "n": np.asarray(loop.n),
+        "Z": loop.Z,
+        "f": loop.f,
+        "g": loop.g,
+        "done": loop.done,
+        "quiet": loop.quiet,
+        "failed": loop.failed,
+        "history": np.asarray(loop.history, dtype=float),
+    }
+    with atomic_open(path, binary=True) as fh:
+        np.savez(fh, **arrays)
+
+
+def _load_checkpoint(path: Path, template_state, fingerprint: str) -> _Loop:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["fingerprint"]) != fingerprint:
+                raise MuscleJaxError(
+                    f"{path}: the checkpoint belongs to a different fit (data, constants or "
+                    "options differ); run without --resume to start afresh"
+                )
+            leaves, treedef = jax.tree_util.tree_flatten(template_state)
+            state = jax.tree_util.tree_unflatten(
+                treedef, [jnp.asarray(data[f"state_{i}"]) for i in range(len(leaves))]
+            )
+            return _Loop(
+                n=int(data["n"]),
+                Z=np.asarray(data["Z"]),
+                f=np.asarray(data["f"]),
+                g=np.asarray(data["g"]),
+                done=np.asarray(data["done"]),
+                quiet=np.asarray(data["quiet"]),
+                failed=np.asarray(data["failed"]),
+                history=[float(x) for x in data["history"]],
+                state=state,
+            )
+    except (OSError, ValueError, KeyError) as exc:
+        raise MuscleJaxError(f"{path}: not a usable fit checkpoint ({exc})") from None
+
+
+def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, progress, checkpoint):
     """The optimisation loop over all starts at once; returns the best start's point.
 
     L-BFGS: optax's L-BFGS direction (``scale_by_lbfgs``) with a backtracking (Armijo) line search
-    run here, one compiled value-and-gradient call per trial step for every start together; a
-    step to a NaN or inf loss is backtracked like any step that does not decrease the loss. Adam:
-    optax's Adam with a cosine-decayed learning rate, a NaN or inf loss stopping the start at
-    its last finite point.
+    run here, one compiled value-and-gradient call per trial step for every start together. Adam:
+    optax's Adam with a cosine-decayed learning rate. Either way a trial step to a NaN or inf loss
+    is halved until the loss is finite again; a start for which no halving helps stops at its last
+    good point. ``checkpoint`` is ``(path, resume)`` or ``None``: the loop state is written there
+    after every step, and with ``resume`` a checkpoint of the same fit is continued.
     """
     optimizer, learning_rate, steps = opt
     gtol, ftol, patience = stops
@@ -204,51 +287,80 @@ def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, pro
     else:
         raise MuscleJaxError(f"unknown optimizer {optimizer!r}; choose 'lbfgs' or 'adam'")
     direction = jax.jit(jax.vmap(solver.update))
+    # scale_by_lbfgs returns the preconditioned gradient; Adam returns the update itself.
+    sign = -1.0 if optimizer == "lbfgs" else 1.0
 
-    Z = jnp.asarray(Z)
     k = Z.shape[0]
-    state = jax.vmap(solver.init)(Z)
-    f, g = (np.asarray(x) for x in value_and_grad(Z))
-    finite = np.isfinite(f) & np.all(np.isfinite(g), axis=1)
-    if not np.any(finite):
-        raise MuscleJaxError("the loss is not finite at the starting constants")
-    done = ~finite
-    quiet = np.zeros(k, int)
-    history: list[float] = [float(np.min(np.where(finite, f, np.inf)))]
-    bar = tqdm(total=steps, desc="fit", unit="step", disable=progress is not True, leave=False)
-    n = 0
+    state0 = jax.vmap(solver.init)(jnp.asarray(Z))
+    fingerprint = _fingerprint(model, batches, transform, Z, opt, stops, dt)
+    path = Path(checkpoint[0]) if checkpoint else None
+    if path is not None and checkpoint[1] and path.exists():
+        loop = _load_checkpoint(path, state0, fingerprint)
+    else:
+        f, g = (np.asarray(x) for x in value_and_grad(jnp.asarray(Z)))
+        finite = np.isfinite(f) & np.all(np.isfinite(g), axis=1)
+        if not np.any(finite):
+            raise MuscleJaxError("the loss is not finite at the starting constants")
+        loop = _Loop(
+            n=0,
+            Z=np.asarray(Z, dtype=float),
+            f=f,
+            g=g,
+            done=~finite,
+            quiet=np.zeros(k, int),
+            failed=~finite,
+            history=[float(np.min(np.where(finite, f, np.inf)))],
+            state=state0,
+        )
+    quiet_bar = progress is not True
+    bar = tqdm(total=steps, initial=loop.n, desc="fit", unit="step", leave=False, disable=quiet_bar)
     try:
-        for n in range(1, steps + 1):
-            d, state_next = direction(jnp.asarray(g), state, Z)
-            d = np.asarray(d)
-            if optimizer == "adam":
-                Z_try = np.asarray(Z) + d
-                f_try, g_try = (np.asarray(x) for x in value_and_grad(jnp.asarray(Z_try)))
-                accept = np.isfinite(f_try) & np.all(np.isfinite(g_try), axis=1)
-            else:
-                Z_try, f_try, g_try, accept = _backtrack(value_and_grad, np.asarray(Z), f, g, d)
-            accept &= ~done
-            rel = np.abs(f - f_try) / np.maximum(np.abs(f_try), 1e-300)
-            quiet = np.where(accept & (rel < ftol), quiet + 1, 0)
-            Z = jnp.asarray(np.where(accept[:, None], Z_try, np.asarray(Z)))
-            f = np.where(accept, f_try, f)
-            g = np.where(accept[:, None], g_try, g)
-            state = jax.tree_util.tree_map(partial(_keep, accept), state_next, state)
-            small_grad = np.linalg.norm(g, axis=1) < gtol
-            done |= ~accept | small_grad | (quiet >= patience)
-            history.append(float(np.min(np.where(np.isfinite(f), f, np.inf))))
+        while loop.n < steps and not np.all(loop.done):
+            loop = _step(loop, value_and_grad, direction, sign, optimizer, (gtol, ftol, patience))
+            if path is not None:
+                _save_checkpoint(path, loop, fingerprint)
             bar.update(1)
-            bar.set_postfix(loss=f"{history[-1]:.4g}")
+            bar.set_postfix(loss=f"{loop.history[-1]:.4g}")
             if callable(progress):
-                progress(n, history[-1])
-            if np.all(done):
-                break
+                progress(loop.n, loop.history[-1])
     finally:
         bar.close()
-    f = np.where(np.isfinite(f), f, np.inf)
+    f = np.where(np.isfinite(loop.f), loop.f, np.inf)
     i = int(np.argmin(f))
-    converged = bool(np.linalg.norm(g[i]) < gtol or quiet[i] >= patience)
-    return np.asarray(Z)[i], history, [float(x) for x in f], converged, n
+    small_grad = np.linalg.norm(loop.g[i]) < gtol
+    if small_grad or loop.quiet[i] >= patience:
+        converged, message = True, "converged"
+    elif loop.failed[i]:
+        converged = False
+        message = (
+            f"stopped at step {loop.n}: the loss turned NaN or inf, or stopped decreasing, and no "
+            "smaller step recovered; the best constants so far are kept"
+        )
+    else:
+        converged, message = False, f"stopped after {loop.n} steps without converging"
+    return loop.Z[i], loop.history, [float(x) for x in f], converged, loop.n, message
+
+
+def _step(loop: _Loop, value_and_grad, direction, sign, optimizer, stops) -> _Loop:
+    """One optimiser step of every start that is not done."""
+    gtol, ftol, patience = stops
+    d, state_next = direction(jnp.asarray(loop.g), loop.state, jnp.asarray(loop.Z))
+    step = sign * np.asarray(d)
+    Z_try, f_try, g_try, accept = _backtrack(
+        value_and_grad, loop.Z, loop.f, loop.g, step, armijo=optimizer == "lbfgs"
+    )
+    accept &= ~loop.done
+    rel = np.abs(loop.f - f_try) / np.maximum(np.abs(f_try), 1e-300)
+    quiet = np.where(accept & (rel < ftol), loop.quiet + 1, 0)
+    Z = np.where(accept[:, None], Z_try, loop.Z)
+    f = np.where(accept, f_try, loop.f)
+    g = np.where(accept[:, None], g_try, loop.g)
+    state = jax.tree_util.tree_map(partial(_keep, accept), state_next, loop.state)
+    small_grad = np.linalg.norm(g, axis=1) < gtol
+    failed = loop.failed | (~accept & ~loop.done)
+    done = loop.done | failed | small_grad | (quiet >= patience)
+    history = [*loop.history, float(np.min(np.where(np.isfinite(f), f, np.inf)))]
+    return _Loop(loop.n + 1, Z, f, g, done, quiet, failed, history, state)
 
 
 #: Armijo constant and the most halvings of the line search.
@@ -256,24 +368,21 @@ _ARMIJO = 1e-4
 _HALVINGS = 30
 
 
-def _backtrack(value_and_grad, Z, f, g, d):
-    """Backtracking line search along ``-d`` for every start: halve the step until the loss is
-    finite and decreases by the Armijo condition. Returns the trial points, their losses and
-    gradients, and which starts found an acceptable step."""
+def _backtrack(value_and_grad, Z, f, g, step, *, armijo: bool):
+    """Halve ``step`` for every start until the loss is finite (and, with ``armijo``, decreases by
+    the Armijo condition). Returns the trial points, their losses and gradients, and which starts
+    found an acceptable step."""
     k = len(f)
     alpha = np.ones(k)
-    slope = np.sum(g * d, axis=1)
+    slope = np.sum(g * step, axis=1)
     accepted = np.zeros(k, bool)
     Z_new, f_new, g_new = Z.copy(), f.copy(), g.copy()
     for _ in range(_HALVINGS):
-        Z_try = Z - alpha[:, None] * d
+        Z_try = Z + alpha[:, None] * step
         f_try, g_try = (np.asarray(x) for x in value_and_grad(jnp.asarray(Z_try)))
-        ok = (
-            ~accepted
-            & np.isfinite(f_try)
-            & np.all(np.isfinite(g_try), axis=1)
-            & (f_try <= f - _ARMIJO * alpha * slope)
-        )
+        ok = ~accepted & np.isfinite(f_try) & np.all(np.isfinite(g_try), axis=1)
+        if armijo:
+            ok &= f_try <= f + _ARMIJO * alpha * slope
         Z_new[ok], f_new[ok], g_new[ok] = Z_try[ok], f_try[ok], g_try[ok]
         accepted |= ok
         if np.all(accepted):

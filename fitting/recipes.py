@@ -93,22 +93,44 @@ def stage_trials(dataset: Dataset, stage: Stage) -> Dataset:
     )
 
 
-def run_recipe(model: str, params, dataset: Dataset, *, dt, progress=False, **fit_options):
+def run_recipe(
+    model: str,
+    params,
+    dataset: Dataset,
+    *,
+    dt,
+    progress=False,
+    checkpoint=None,
+    resume: bool = False,
+    **fit_options,
+):
     """Run the stages of :func:`paper_recipe` in order; returns the final :class:`FitResult`
     (constants of every stage; loss and RMSE over all trials the stages used, unnormalised;
     standard errors of all the recipe's constants jointly, at the final point) and the result
-    of each stage."""
+    of each stage. With ``checkpoint`` (a path), stage ``i`` checkpoints to ``<path>.stage<i>``
+    (see :func:`fitting.optimize.fit`)."""
     from fitting.loss import make_batches
     from fitting.optimize import evaluate, fit
 
     stages = paper_recipe(model)
     results = []
     used: dict[str, Trial] = {}
-    for stage in stages:
+    for i, stage in enumerate(stages):
         data = stage_trials(dataset, stage)
         used.update({t.id: t for t in data.trials})
         batches = make_batches(data, params, normalise=stage.normalise)
-        result = fit(model, params, batches, stage.free, dt=dt, progress=progress, **fit_options)
+        stage_checkpoint = None if checkpoint is None else f"{checkpoint}.stage{i}"
+        result = fit(
+            model,
+            params,
+            batches,
+            stage.free,
+            dt=dt,
+            progress=progress,
+            checkpoint=stage_checkpoint,
+            resume=resume,
+            **fit_options,
+        )
         results.append(result)
         params = result.params
     union = Dataset(

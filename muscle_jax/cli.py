@@ -200,6 +200,12 @@ def build_parser() -> argparse.ArgumentParser:
     fit_cmd.add_argument("--dt", type=float, default=DEFAULT_DT, metavar="S", help="time step (s)")
     fit_cmd.add_argument("--out", type=Path, metavar="DIR", help="output folder (out/fit-<model>)")
     fit_cmd.add_argument("--force", action="store_true", help="overwrite earlier results")
+    fit_cmd.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted fit from its checkpoint (.<out>.checkpoint beside the "
+        "output folder, written after every step) to the result it would have reached",
+    )
     fit_cmd.add_argument("--json", action="store_true", help="print fit.json on stdout too")
     return parser
 
@@ -430,19 +436,32 @@ def _run_fit(args: argparse.Namespace) -> int:
     if args.recipe and args.model not in PAPER_RECIPES:
         raise UsageError(f"--recipe paper: the paper gives no procedure for model {args.model!r}")
     _check_out(out, RESULT_FILES["fit"], args.force)
+    checkpoint = out.parent / f".{out.name}.checkpoint"
+    out.parent.mkdir(parents=True, exist_ok=True)
     options = {
         "optimizer": args.optimizer,
         "steps": args.steps,
         "starts": args.starts,
         "seed": args.seed,
         "progress": sys.stderr.isatty(),
+        "resume": args.resume,
     }
     if args.recipe:
-        result, _ = run_recipe(args.model, params, dataset, dt=args.dt, **options)
+        result, _ = run_recipe(
+            args.model, params, dataset, dt=args.dt, checkpoint=checkpoint, **options
+        )
     else:
         free = [n.strip() for n in (args.free or ",".join(DEFAULT_FREE[args.model])).split(",")]
         batches = make_batches(dataset, params)
-        result = fit(args.model, params, batches, [n for n in free if n], dt=args.dt, **options)
+        result = fit(
+            args.model,
+            params,
+            batches,
+            [n for n in free if n],
+            dt=args.dt,
+            checkpoint=checkpoint,
+            **options,
+        )
     command = " ".join([PROG, *args.argv])
     extra = {
         "params": str(params_name),
@@ -482,6 +501,8 @@ def _run_fit(args: argparse.Namespace) -> int:
             ),
         },
     )
+    for stale in checkpoint.parent.glob(f"{checkpoint.name}*"):
+        stale.unlink(missing_ok=True)
     if args.json:
         print(json.dumps(doc))
     else:

@@ -23,6 +23,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import jax
+import numpy as np
+
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import ParameterError
 from muscle_jax.files import write_text_atomic
@@ -38,6 +41,46 @@ POSITIVE = frozenset(
     | {"tau_decay"}
 )
 NON_NEGATIVE = frozenset({"pee_p", "xi_co", "xi_ec"})
+
+#: The range of each constant over which the models are tested (property-based tests draw
+#: parameter sets from it: every model gives finite forces, a non-negative SEE force and finite
+#: gradients). Values outside are accepted, but untested. Units as in the parameter files.
+TESTED_RANGES: dict[str, tuple[float, float]] = {
+    "F_o": (5.0, 20.0),
+    "l_oce": (10.0, 20.0),
+    "l_osee": (25.0, 40.0),
+    "see_s": (2.5, 10.0),
+    "see_u": (1.5, 2.5),
+    "pee_p": (0.0, 5e-11),
+    "pee_r": (0.3, 0.6),
+    "fi_c2": (-5.0, -2.0),
+    "fv_k": (0.15, 0.5),
+    "fv_vmax": (5.0, 15.0),
+    "fv_c_ec": (1.3, 1.9),
+    "fv_b_ec": (0.2, 2.0),
+    "tau_rise": (0.005, 0.03),
+    "tau_decay": (0.015, 0.08),
+    "Q_min": (0.001, 0.02),
+    "f_ec": (0.0, 40.0),
+    "h_ec": (0.0, 8.0),
+    "f_co": (0.0, 4.0),
+    "h_co": (0.0, 3.0),
+    "g_ec_ef": (0.0, 0.6),
+    "g_ec_in": (0.0, 0.6),
+    "g_co_ef": (0.0, 0.6),
+    "g_co_in": (0.0, 0.6),
+    "T_ec": (-20.0, -1.0),
+    "T_co": (-10.0, -0.5),
+    "A": (0.0, 3.0),
+    "B": (-60.0, 40.0),
+    "C": (0.0, 400.0),
+    "D": (0.0, 1.0),
+    "a": (-10.0, -2.0),
+    "b": (-250.0, -60.0),
+    "c": (-800.0, -300.0),
+    "xi_co": (0.5, 2.0),
+    "xi_ec": (1.0, 8.0),
+}
 
 
 def builtin_names() -> list[str]:
@@ -130,6 +173,40 @@ def params_from_values(model: Model, values: dict[str, Any], where: str = "param
     muscle = Muscle(**{f: checked[f] for f in Muscle._fields})
     history = model.constants(**{f: checked[f] for f in model.constants._fields})
     return Params(muscle, history)
+
+
+def check_params(model: Model, params: Any, where: str = "parameters") -> None:
+    """Raise :class:`ParameterError` unless ``params`` is a valid parameter set of ``model``:
+    the right structure, and every value (scalar or batch array) finite with the sign its name
+    requires. Traced values (inside ``jit``, ``grad`` or ``vmap``) cannot be inspected and are
+    let through; the public entry points call this before tracing."""
+    if not isinstance(params, Params) or not isinstance(params.muscle, Muscle):
+        raise ParameterError(f"{where}: expected muscle_jax Params, got {type(params).__name__}")
+    if not isinstance(params.history, model.constants):
+        raise ParameterError(
+            f"{where}: history constants {type(params.history).__name__} do not belong to model "
+            f"{model.name!r} ({model.constants.__name__} expected)"
+        )
+    values = {**params.muscle._asdict(), **params.history._asdict()}
+    for name, value in values.items():
+        if isinstance(value, jax.core.Tracer):
+            continue
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}: {name!r} is not numeric ({value!r})") from None
+        if not np.all(np.isfinite(a)):
+            raise ParameterError(f"{where}: {name!r} must be finite, got {value}")
+        if name in NEGATIVE and np.any(a >= 0):
+            raise ParameterError(f"{where}: {name!r} is a decay rate and must be < 0, got {value}")
+        if name in POSITIVE and np.any(a <= 0):
+            raise ParameterError(f"{where}: {name!r} must be > 0, got {value}")
+        if name in NON_NEGATIVE and np.any(a < 0):
+            raise ParameterError(f"{where}: {name!r} must be >= 0, got {value}")
+        if name == "fv_c_ec" and np.any(a <= 1):
+            raise ParameterError(f"{where}: 'fv_c_ec' (eccentric asymptote) must be > 1")
+        if name == "Q_min" and np.any((a < 0) | (a >= 1)):
+            raise ParameterError(f"{where}: 'Q_min' must lie in [0, 1)")
 
 
 def with_values(params: Params, values: dict[str, Any]) -> Params:

@@ -54,6 +54,35 @@ jax.tree_util.register_dataclass(
 )
 
 
+def check_protocol(protocol: Protocol, where: str = "protocol") -> None:
+    """Raise :class:`~muscle_jax.errors.ProtocolError` unless ``protocol`` (one, or a batch with a
+    leading axis) has traces of one shape with at least two samples, finite values, positive MTC
+    lengths and stimulation in ``[0, 1]``. Traced values cannot be inspected and are let through.
+    """
+    if not isinstance(protocol, Protocol):
+        raise ProtocolError(
+            f"{where}: expected a muscle_jax Protocol, got {type(protocol).__name__}"
+        )
+    if not (isinstance(protocol.sample_dt, int | float) and protocol.sample_dt > 0):
+        raise ProtocolError(f"{where}: sample_dt must be a positive number of seconds")
+    shapes = {name: np.shape(getattr(protocol, name)) for name in ("time", "l_m", "stimulation")}
+    if len(set(shapes.values())) != 1:
+        raise ProtocolError(f"{where}: traces differ in shape: {shapes}")
+    if not shapes["time"] or shapes["time"][-1] < 2:
+        raise ProtocolError(f"{where}: needs at least two samples, got shape {shapes['time']}")
+    for name in ("time", "l_m", "stimulation"):
+        value = getattr(protocol, name)
+        if isinstance(value, jax.core.Tracer):
+            continue
+        a = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(a)):
+            raise ProtocolError(f"{where}: {name} holds NaN or inf")
+        if name == "l_m" and np.any(a <= 0):
+            raise ProtocolError(f"{where}: non-positive MTC length")
+        if name == "stimulation" and np.any((a < 0) | (a > 1)):
+            raise ProtocolError(f"{where}: stimulation outside [0, 1]")
+
+
 def make_protocol(time, l_m, stimulation) -> Protocol:
     """A validated :class:`Protocol` from sampled traces (any uniform sample rate).
 

@@ -17,7 +17,8 @@ from jax import lax
 from muscle_jax.errors import ProtocolError
 from muscle_jax.models import MODELS, Model, Params
 from muscle_jax.models.base import observe
-from muscle_jax.protocols import Protocol
+from muscle_jax.params import check_params
+from muscle_jax.protocols import Protocol, check_protocol
 
 #: Default integration step (s). Halving it moves no force sample of the paper's protocols by more
 #: than 0.5 % F_o for any model (docs/numerics.md; ``python benchmarks/convergence.py``).
@@ -123,7 +124,13 @@ def simulate(
       dt: integration step (s); must divide the protocol's sample interval.
       iterations: Newton iterations per step of the implicit CE solve.
       dtype: ``jnp.float64`` (default) or ``jnp.float32`` (docs/numerics.md gives its accuracy).
+
+    Raises :class:`~muscle_jax.errors.ParameterError` or
+    :class:`~muscle_jax.errors.ProtocolError` for invalid inputs (checked where they are concrete,
+    before tracing).
     """
     m = resolve_model(model)
+    check_params(m, params)
+    check_protocol(protocol)
     substeps(protocol, dt)
     return _simulate(m, params, protocol, float(dt), int(iterations), jnp.dtype(dtype))

@@ -8,9 +8,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from muscle_jax.errors import ProtocolError
 from muscle_jax.models import Model, Params
-from muscle_jax.protocols import Protocol, Ramp, isokinetic, isometric_reference, stack
-from muscle_jax.simulate import DEFAULT_DT, NEWTON_ITERATIONS, Trace, simulate
+from muscle_jax.params import check_params
+from muscle_jax.protocols import (
+    Protocol,
+    Ramp,
+    check_protocol,
+    isokinetic,
+    isometric_reference,
+    stack,
+)
+from muscle_jax.simulate import DEFAULT_DT, NEWTON_ITERATIONS, Trace, resolve_model, simulate
 
 
 def sweep(
@@ -29,6 +38,10 @@ def sweep(
       over: ``"protocols"`` (a stacked :class:`Protocol`, one parameter set), ``"params"`` (a
         parameter set whose leaves are arrays, one protocol) or ``"both"`` (zipped, equal batch).
     """
+    if over not in ("protocols", "params", "both"):
+        raise ProtocolError(f"over must be 'protocols', 'params' or 'both', got {over!r}")
+    check_params(resolve_model(model), params)
+    check_protocol(protocols)
     axes = {"protocols": (None, 0), "params": (0, None), "both": (0, 0)}[over]
 
     def one(p, proto):

@@ -155,3 +155,45 @@ def test_fit_refuses_bad_requests(default_params):
         fit("mh", true, batches, ())
     with pytest.raises(mj.MuscleJaxError, match="optimizer"):
         fit("mh", true, batches, ("T_ec",), optimizer="newton")
+
+
+def _toy_value_and_grad(radius):
+    """A quadratic loss around z = 3 that is NaN beyond ``radius`` of the origin."""
+
+    def vg(Z):
+        Z = np.asarray(Z)
+        f = np.sum((Z - 3.0) ** 2, axis=1)
+        g = 2.0 * (Z - 3.0)
+        outside = np.linalg.norm(Z, axis=1) > radius
+        return np.where(outside, np.nan, f), np.where(outside[:, None], np.nan, g)
+
+    return vg
+
+
+def test_a_step_into_nan_is_halved_until_the_loss_is_finite():
+    from fitting.optimize import _backtrack
+
+    Z = np.zeros((1, 2))
+    f, g = _toy_value_and_grad(10.0)(Z)
+    step = np.array([[40.0, 40.0]])  # lands far outside, where the loss is NaN
+    Z_new, f_new, _, ok = _backtrack(_toy_value_and_grad(10.0), Z, f, g, step, armijo=False)
+    assert ok[0] and np.isfinite(f_new[0])
+    assert np.linalg.norm(Z_new[0]) <= 10.0 and np.linalg.norm(Z_new[0]) > 5.0
+
+
+def test_an_unrecoverable_nan_stops_the_start_at_its_last_good_point():
+    # Every step from the start leads into NaN: the fit keeps the start and says so.
+    from fitting.optimize import _Loop, _step
+
+    vg = _toy_value_and_grad(1e-300)
+    Z = np.zeros((1, 2))
+    f, g = np.array([18.0]), np.array([[-6.0, -6.0]])
+    loop = _Loop(0, Z, f, g, np.zeros(1, bool), np.zeros(1, int), np.zeros(1, bool), [18.0], ())
+
+    def direction(g, state, Z):
+        return -g, state
+
+    after = _step(loop, vg, direction, 1.0, "adam", (1e-9, 1e-10, 3))
+    assert after.done[0] and after.failed[0]
+    np.testing.assert_array_equal(after.Z, Z)
+    assert after.f[0] == 18.0

@@ -183,3 +183,32 @@ def test_float32_runs_close_to_float64(default_params):
     f32 = mj.simulate("mh", p, proto, dtype=jnp.float32)
     assert f32.F.dtype == jnp.float32
     assert float(jnp.max(jnp.abs(f32.F - f64.F))) < 0.005 * p.muscle.F_o
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"T_ec": 1.0}, "'T_ec' is a decay rate"),
+        ({"F_o": float("nan")}, "'F_o' must be finite"),
+        ({"fv_c_ec": 0.9}, "eccentric asymptote"),
+        ({"Q_min": 1.0}, "'Q_min' must lie"),
+    ],
+)
+def test_simulate_rejects_invalid_parameters(change, message, default_params):
+    p = mj.params.with_values(default_params["mh"], change)
+    with pytest.raises(mj.ParameterError, match=message):
+        mj.simulate("mh", p, mj.isokinetic(mj.Ramp(-27.0)))
+
+
+def test_simulate_rejects_parameters_of_another_model_and_bad_protocols(default_params):
+    proto = mj.isokinetic(mj.Ramp(-27.0))
+    with pytest.raises(mj.ParameterError, match="do not belong to model 'mh'"):
+        mj.simulate("mh", default_params["ed"], proto)
+    nan = mj.Protocol(proto.time, proto.l_m * np.nan, proto.stimulation, proto.sample_dt)
+    with pytest.raises(mj.ProtocolError, match="l_m holds NaN"):
+        mj.simulate("mh", default_params["mh"], nan)
+    short = mj.Protocol(proto.time, proto.l_m[:-1], proto.stimulation, proto.sample_dt)
+    with pytest.raises(mj.ProtocolError, match="differ in shape"):
+        mj.sweep("mh", default_params["mh"], short)
+    with pytest.raises(mj.ProtocolError, match="unknown model"):
+        mj.simulate("xx", default_params["mh"], proto)

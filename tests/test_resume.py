@@ -1,0 +1,96 @@
+"""A fit killed mid-run and resumed gives the result of an uninterrupted run, and leaves no
+partial output behind."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from test_fitting import RAMPS, synthetic
+
+import muscle_jax as mj
+from fitting import fit, make_batches
+from muscle_jax import cli
+from muscle_jax.datasets import load_dataset, write_dataset
+from muscle_jax.params import with_values
+
+
+def run(argv):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        status = cli.main(argv)
+    return status, out.getvalue()
+
+
+def _checkpoint_step(path) -> int:
+    try:
+        with np.load(path) as data:
+            return int(data["n"])
+    except (OSError, ValueError, KeyError, EOFError):
+        return -1
+
+
+def test_killed_fit_resumes_to_the_uninterrupted_result(tmp_path, default_params):
+    true = default_params["mh"]
+    data = tmp_path / "data"
+    write_dataset(synthetic("mh", true, ramps=RAMPS[:2], noise=0.02, seed=11), data)
+    start = tmp_path / "start.json"
+    mj.save_params(
+        with_values(true, {"T_ec": 1.3 * true.history.T_ec, "T_co": 0.7 * true.history.T_co}),
+        start,
+        model="mh",
+    )
+    args = ["fit", "--model", "mh", "--data", str(data), "--params", str(start)]
+    args += ["--optimizer", "adam", "--steps", "200", "--json"]
+
+    status, stdout = run([*args, "--out", str(tmp_path / "whole")])
+    assert status == 0
+    whole = json.loads(stdout)
+
+    out = tmp_path / "killed"
+    checkpoint = tmp_path / ".killed.checkpoint"
+    command = [sys.executable, "-m", "muscle_jax.cli", *args, "--out", str(out)]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while _checkpoint_step(checkpoint) < 5:
+            assert proc.poll() is None, "the fit ended before it could be killed"
+            assert time.monotonic() < deadline, "no checkpoint appeared"
+            time.sleep(0.005)
+        proc.kill()
+    finally:
+        proc.wait()
+    killed_at = _checkpoint_step(checkpoint)
+    assert 5 <= killed_at < 200
+    assert not out.exists(), "a killed fit must leave no output folder"
+
+    status, stdout = run([*args, "--out", str(out), "--resume"])
+    assert status == 0
+    resumed = json.loads(stdout)
+    assert resumed["steps"] == whole["steps"]
+    for name, value in whole["parameters"].items():
+        assert resumed["parameters"][name] == pytest.approx(value, rel=1e-12, abs=0.0)
+    assert resumed["loss"] == pytest.approx(whole["loss"], rel=1e-12)
+    assert not checkpoint.exists(), "the checkpoint is removed once the results are written"
+
+
+def test_resume_refuses_a_checkpoint_of_another_fit(tmp_path, default_params):
+    true = default_params["mh"]
+    data = tmp_path / "data"
+    write_dataset(synthetic("mh", true, ramps=RAMPS[:1]), data)
+    # A checkpoint of a fit of T_ec alone where a fit of T_ec and T_co is resumed.
+    checkpoint = tmp_path / ".o.checkpoint"
+    batches = make_batches(load_dataset(data), true)
+    fit("mh", true, batches, ("T_ec",), steps=1, checkpoint=checkpoint)
+    argv = ["fit", "--model", "mh", "--data", str(data), "--out", str(tmp_path / "o"), "--resume"]
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        status = cli.main(argv)
+    assert status == 2
+    assert "different fit" in err.getvalue() and str(checkpoint) in err.getvalue()
