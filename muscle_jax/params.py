@@ -31,6 +31,9 @@ from muscle_jax.errors import ParameterError
 from muscle_jax.files import write_text_atomic
 from muscle_jax.models import MODELS, Model, Params
 
+#: The largest parameter file read (bytes): a parameter set is a few kB.
+MAX_FILE_BYTES = 1_000_000
+
 #: The parameter set each model starts from when none is named.
 DEFAULT_SETS = {"h": "rat_gm", "mh": "mh_table1", "ed": "ed_default"}
 
@@ -95,6 +98,11 @@ def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
     if path.suffix == ".json" or path.exists():
         where = str(path)
         try:
+            if path.stat().st_size > MAX_FILE_BYTES:
+                raise ParameterError(
+                    f"{where}: {path.stat().st_size} bytes is far too large for a parameter file "
+                    f"(limit {MAX_FILE_BYTES})"
+                )
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ParameterError(f"{where}: cannot read parameter file ({exc.strerror})") from None

@@ -197,3 +197,13 @@ def test_an_unrecoverable_nan_stops_the_start_at_its_last_good_point():
     assert after.done[0] and after.failed[0]
     np.testing.assert_array_equal(after.Z, Z)
     assert after.f[0] == 18.0
+
+
+def test_the_same_seed_gives_the_same_fit(default_params):
+    true = default_params["mh"]
+    data = synthetic("mh", true, ramps=RAMPS[:1], noise=0.02, seed=2)
+    start = _off(true, ("T_ec", "T_co"))
+    batches = make_batches(data, start)
+    runs = [fit("mh", start, batches, ("T_ec", "T_co"), starts=3, seed=7, steps=15) for _ in "ab"]
+    assert runs[0].values == runs[1].values
+    assert runs[0].start_losses == runs[1].start_losses

@@ -354,3 +354,12 @@ def test_relative_base_is_found_beside_the_file(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     p = mj.load_params(folder / "child.json", model="mh")
     assert (p.history.T_ec, p.history.T_co) == (-3.0, -1.5)
+
+
+def test_enormous_file_is_refused_before_reading(tmp_path):
+    path = tmp_path / "huge.json"
+    with path.open("wb") as fh:
+        fh.truncate(mj.params.MAX_FILE_BYTES + 1)
+    with pytest.raises(mj.ParameterError, match="far too large") as info:
+        mj.load_params(path, model="mh")
+    assert str(path) in str(info.value)
