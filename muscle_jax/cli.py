@@ -520,7 +520,10 @@ def _run_fit(args: argparse.Namespace) -> int:
 
 
 def _error(message: str) -> None:
-    print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr)
+    """One line on stderr; characters the terminal cannot encode (a lone surrogate in a file
+    name, say) are written as backslash escapes rather than failing."""
+    line = f"{PROG}: error: {' '.join(str(message).split())}"
+    print(line.encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -114,7 +114,14 @@ class Dataset:
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
+    """A JSON number (not a boolean) that a float can hold."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        float(value)
+    except OverflowError:
+        return False
+    return True
 
 
 def _check_keys(obj: dict, required: Iterable[str], optional: Iterable[str], where: str) -> None:
@@ -165,9 +172,13 @@ def _trial_file(root: Path, file: Any, where: str) -> Path:
             "(no absolute path, no '..')"
         )
     path = root / rel
-    if not path.resolve().is_relative_to(root.resolve()):
-        raise DatasetError(f"{where}: file {file!r} leads outside the dataset folder")
-    if not path.is_file():
+    try:
+        if not path.resolve().is_relative_to(root.resolve()):
+            raise DatasetError(f"{where}: file {file!r} leads outside the dataset folder")
+        found = path.is_file()
+    except (OSError, ValueError) as exc:  # NUL bytes, unencodable or over-long names
+        raise DatasetError(f"{where}: file {file!r} is not a usable file name ({exc})") from None
+    if not found:
         raise DatasetError(f"{where}: file {file!r} not found in {root}")
     return path
 
@@ -233,6 +244,8 @@ def _read_manifest(root: Path) -> dict:
         raise DatasetError(
             f"{where}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
         ) from None
+    except ValueError as exc:  # e.g. an integer literal longer than Python converts
+        raise DatasetError(f"{where}: not usable JSON ({exc})") from None
     if not isinstance(doc, dict):
         raise DatasetError(f"{where}: must be a JSON object")
     return doc

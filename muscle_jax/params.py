@@ -95,7 +95,11 @@ def builtin_names() -> list[str]:
 def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
     """The JSON document of a set given by built-in name or path, and where it was read from."""
     path = Path(source)
-    if path.suffix == ".json" or path.exists():
+    try:
+        is_file = path.suffix == ".json" or path.exists()
+    except (OSError, ValueError) as exc:  # NUL bytes, unencodable or over-long names
+        raise ParameterError(f"{str(source)!r} is not a usable file name ({exc})") from None
+    if is_file:
         where = str(path)
         try:
             if path.stat().st_size > MAX_FILE_BYTES:
@@ -104,10 +108,11 @@ def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
                     f"(limit {MAX_FILE_BYTES})"
                 )
             text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ParameterError(f"{where}: cannot read parameter file ({exc.strerror})") from None
         except UnicodeDecodeError:
             raise ParameterError(f"{where}: not a text file (not UTF-8)") from None
+        except (OSError, ValueError) as exc:
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise ParameterError(f"{where}: cannot read parameter file ({reason})") from None
     else:
         name = str(source)
         if name not in builtin_names():
@@ -118,7 +123,7 @@ def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
         text = (resources.files("muscle_jax") / "parameter_sets" / f"{name}.json").read_text()
     try:
         doc = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except ValueError as exc:  # invalid JSON, or an integer literal longer than Python converts
         raise ParameterError(f"{where}: not valid JSON ({exc})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("values"), dict):
         raise ParameterError(f"{where}: a parameter file needs an object with a 'values' object")
@@ -148,7 +153,10 @@ def _check(name: str, value: Any, where: str) -> float:
     """A finite number with the sign its name requires."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ParameterError(f"{where}: key {name!r} must be a number, got {value!r}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:
+        raise ParameterError(f"{where}: key {name!r} is too large for a number: {value}") from None
     if not math.isfinite(value):
         raise ParameterError(f"{where}: key {name!r} must be finite, got {value}")
     if name in NEGATIVE and value >= 0:

@@ -26,6 +26,9 @@ from muscle_jax.errors import ProtocolError
 
 #: Sample interval of the built-in protocols (s): 1 kHz, the rate of the reference recordings.
 SAMPLE_DT = 1e-3
+#: The range of sample intervals a protocol may have (s): 1 us to 1 s.
+MIN_SAMPLE_DT = 1e-6
+MAX_SAMPLE_DT = 1.0
 #: Stimulation onset (s) and the pulse train of the experiments: 100 Hz, 0.5 ms pulses.
 STIM_ON = 0.05
 PULSE_RATE_HZ = 100.0
@@ -94,8 +97,10 @@ def make_protocol(time, l_m, stimulation) -> Protocol:
     for name, values in (("time", time), ("l_m", l_m), ("stimulation", stimulation)):
         try:
             a = np.asarray(values, dtype=float)
-        except (TypeError, ValueError):
-            raise ProtocolError(f"protocol {name}: not numeric") from None
+        except (TypeError, ValueError, OverflowError):
+            raise ProtocolError(
+                f"protocol {name}: not numeric, or beyond the float range"
+            ) from None
         if a.ndim != 1:
             raise ProtocolError(f"protocol {name}: must be one-dimensional, got shape {a.shape}")
         bad = np.flatnonzero(~np.isfinite(a))
@@ -108,13 +113,20 @@ def make_protocol(time, l_m, stimulation) -> Protocol:
     t = arrays["time"]
     if len(t) < 2:
         raise ProtocolError("protocol needs at least two samples")
-    steps = np.diff(t)
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise ProtocolError(f"protocol time: not increasing at sample {k} (t = {t[k]} s)")
     sample_dt = float(np.median(steps))
-    if np.max(np.abs(steps - sample_dt)) > 1e-6 * sample_dt + 1e-12:
-        k = int(np.argmax(np.abs(steps - sample_dt))) + 1
+    if not (MIN_SAMPLE_DT <= sample_dt <= MAX_SAMPLE_DT):
+        raise ProtocolError(
+            f"protocol time: sample interval {sample_dt:g} s is outside "
+            f"[{MIN_SAMPLE_DT:g}, {MAX_SAMPLE_DT:g}] s"
+        )
+    off = np.abs(steps - sample_dt) > 1e-6 * sample_dt
+    if np.any(off):
+        k = int(np.flatnonzero(off)[0]) + 1
         raise ProtocolError(f"protocol time: not uniformly sampled at sample {k} (t = {t[k]} s)")
     s = arrays["stimulation"]
     if np.any((s < 0) | (s > 1)):
