@@ -1,0 +1,754 @@
+"""Speed benchmarks of muscle_jax against NumPy/SciPy, OpenSim and a SciPy least-squares fit.
+
+Forward throughput and gradient cost of muscle_jax, and the same work done by the H and MH models
+written in NumPy and integrated by LSODA, by OpenSim's Millard muscle (if installed) and by a
+finite-difference least-squares fit of a NumPy ED model.
+
+    python benchmarks/run.py [--quick] [--json] [--out FILE]
+
+Prints Markdown tables (``--json``: the JSON document instead) and writes the JSON document to
+``FILE`` (default ``benchmarks/results.json``). Every timing is taken after compilation, with
+``jax.block_until_ready``, as the minimum and median of repeats; compile time is reported on its
+own. Ratios are taken from the minimum times. ``--quick`` times fewer repeats and leaves out the
+larger fit (listed under ``skipped``). What each figure means: benchmarks/README.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import baseline_fit
+import baseline_scipy
+import jax
+import numpy as np
+
+import fitting
+import muscle_jax as mj
+from fitting.optimize import evaluate
+from muscle_jax.datasets import Dataset, Trial, load_dataset, select_trials, subject_muscle
+from muscle_jax.files import write_text_atomic
+from muscle_jax.params import params_to_values
+from muscle_jax.simulate import DEFAULT_DT
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "data" / "rat_gm"
+MODELS = ("h", "mh", "ed")
+BATCHES = (1, 16, 256, 1024, 4096)
+#: The batch at which muscle_jax's throughput is compared with the baselines.
+COMPARE_BATCH = 1024
+#: Each model's default free constants (those ``muscle-jax fit`` fits).
+FREE = {
+    "h": ("fv_k", "fv_vmax", "fv_c_ec", "fv_b_ec"),
+    "mh": ("T_ec", "T_co"),
+    "ed": ("A", "B", "C", "D", "xi_ec"),
+}
+#: Velocities of the isokinetic batches (mm/s) are spread evenly over this range.
+VELOCITY_RANGE = (-60.0, 8.0)
+#: Batches also timed with the parameters folded into the compiled code as constants.
+FOLDED_BATCHES = (1, COMPARE_BATCH)
+#: Contractions in the gradient batch and in the SciPy and OpenSim timing sets.
+GRADIENT_BATCH = 16
+BASELINE_CONTRACTIONS = 8
+#: Noise (N) added to the MH-simulated force that the gradient's loss is measured against.
+NOISE_N = 0.02
+#: The ED fit: trials of the reference set, start, and the larger set of the full run.
+FIT_TRIALS = ("m1_ramp_-60", "m2_ramp_-27", "m3_ramp_-8", "m4_ramp_8")
+FIT_START = "ed_provisional"
+LARGE_FIT_SUBJECTS = ("m1", "m2")
+#: A finer step for checking that muscle_jax converges to the SciPy solution (s).
+FINE_DT = 2.5e-5
+
+
+def log(message: str) -> None:
+    """Progress on stderr, so that stdout holds only the tables or the JSON."""
+    print(message, file=sys.stderr, flush=True)
+
+
+# --- timing ------------------------------------------------------------------------------------
+
+
+class CompileClock:
+    """Seconds JAX spends tracing, lowering and compiling, summed from its monitoring events."""
+
+    EVENTS = frozenset(
+        {
+            "/jax/core/compile/jaxpr_trace_duration",
+            "/jax/core/compile/jaxpr_to_mlir_module_duration",
+            "/jax/core/compile/backend_compile_duration",
+        }
+    )
+
+    def __init__(self):
+        self.seconds = 0.0
+        jax.monitoring.register_event_duration_secs_listener(self._record)
+
+    def _record(self, event: str, duration: float, **_: Any) -> None:
+        if event in self.EVENTS:
+            self.seconds += duration
+
+
+def compile_aot(fn: Callable, *args) -> tuple[Callable, float]:
+    """``jax.jit(fn)`` lowered and compiled for ``args``: the executable and the seconds it took."""
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
+def repeat(fn: Callable[[], Any], budget_s: float, min_repeats: int = 3) -> dict:
+    """Call ``fn`` (blocking on its result) at least ``min_repeats`` times and until ``budget_s``
+    seconds are spent; the minimum and median seconds of one call."""
+    times: list[float] = []
+    while len(times) < min_repeats or sum(times) < budget_s:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return {"min_s": min(times), "median_s": statistics.median(times), "repeats": len(times)}
+
+
+# --- protocols ---------------------------------------------------------------------------------
+
+
+def spread_velocities(n: int) -> np.ndarray:
+    """``n`` ramp velocities (mm/s) spread evenly over :data:`VELOCITY_RANGE`; -27 mm/s for one."""
+    return np.linspace(*VELOCITY_RANGE, n) if n > 1 else np.array([-27.0])
+
+
+def isokinetic_protocols(n: int) -> list[mj.Protocol]:
+    """The paper's isokinetic protocol (0.35 s, 1 kHz) at ``n`` spread velocities."""
+    return [mj.isokinetic(mj.Ramp(float(v))) for v in spread_velocities(n)]
+
+
+def ce_steps(protocol: mj.Protocol) -> int:
+    """CE steps of one contraction at the default ``dt``."""
+    return (len(protocol.time) - 1) * round(protocol.sample_dt / DEFAULT_DT)
+
+
+# --- muscle_jax --------------------------------------------------------------------------------
+
+
+def _forward_force(model: str, params: mj.Params, protocols: mj.Protocol):
+    """MTC force (N) of a batch of protocols, ``(contractions, samples)``."""
+    return mj.sweep(model, params, protocols).F
+
+
+def bench_forward(budget_s: float) -> dict:
+    """Forward throughput of every model and batch: seconds per batch, compile seconds,
+    contractions/s and CE steps/s, the parameters passed as arguments (as ``mj.sweep`` and the
+    fitting loss trace them); and, at :data:`FOLDED_BATCHES`, the seconds per batch with the
+    parameters closed over as compile-time constants instead."""
+    out: dict[str, dict] = {
+        k: {m: {} for m in MODELS}
+        for k in ("forward_s", "forward_median_s", "forward_compile_s", "forward_repeats")
+    }
+    out |= {
+        k: {m: {} for m in MODELS}
+        for k in ("contractions_per_s", "ce_steps_per_s", "forward_params_folded_s")
+    }
+    for n in BATCHES:
+        protocols = isokinetic_protocols(n)
+        steps = ce_steps(protocols[0])
+        batch = mj.stack(protocols)
+        for model in MODELS:
+            params = mj.load_params(None, model=model)
+            compiled, compile_s = compile_aot(partial(_forward_force, model), params, batch)
+            stats = repeat(partial(compiled, params, batch), budget_s)
+            key = str(n)
+            out["forward_s"][model][key] = stats["min_s"]
+            out["forward_median_s"][model][key] = stats["median_s"]
+            out["forward_compile_s"][model][key] = compile_s
+            out["forward_repeats"][model][key] = stats["repeats"]
+            out["contractions_per_s"][model][key] = n / stats["min_s"]
+            out["ce_steps_per_s"][model][key] = n * steps / stats["min_s"]
+            log(f"forward {model} batch {n}: {stats['min_s']:.4g} s (compile {compile_s:.2f} s)")
+            if n in FOLDED_BATCHES:
+                folded, _ = compile_aot(partial(_forward_force, model, params), batch)
+                out["forward_params_folded_s"][model][key] = repeat(
+                    partial(folded, batch), budget_s
+                )["min_s"]
+    out["ce_steps_per_contraction"] = ce_steps(isokinetic_protocols(1)[0])
+    return out
+
+
+def gradient_dataset(n: int) -> Dataset:
+    """``n`` isokinetic contractions with 'measured' force: the MH model's, plus Gaussian noise of
+    :data:`NOISE_N` (seeded)."""
+    protocols = isokinetic_protocols(n)
+    force = np.asarray(mj.sweep("mh", mj.load_params(None, model="mh"), mj.stack(protocols)).F)
+    force = force + np.random.default_rng(0).normal(0.0, NOISE_N, force.shape)
+    trials = tuple(
+        Trial(f"ramp_{i}", None, p, f, {"kind": "isokinetic"})
+        for i, (p, f) in enumerate(zip(protocols, force, strict=True))
+    )
+    return Dataset(
+        muscle="rat medial gastrocnemius (benchmark)",
+        temperature_C=None,
+        provenance=f"MH-simulated isokinetic contractions with {NOISE_N} N noise",
+        synthetic=True,
+        subjects={},
+        trials=trials,
+    )
+
+
+def _loss(model: str, params: mj.Params, values: dict, batches: list) -> jax.Array:
+    """The fitting loss (N²) with the free constants ``values``."""
+    return fitting.weighted_loss(model, params, batches, values)
+
+
+def bench_gradient(budget_s: float) -> dict:
+    """Value and gradient of the fitting loss over a batch of contractions, against the loss
+    value alone (the forward simulation plus the loss), per model."""
+    dataset = gradient_dataset(GRADIENT_BATCH)
+    out: dict[str, Any] = {"batch": GRADIENT_BATCH, "models": {}}
+    for model in MODELS:
+        params = mj.load_params(None, model=model)
+        batches = fitting.make_batches(dataset, params)
+        values = {name: params_to_values(params)[name] for name in FREE[model]}
+        loss = partial(_loss, model, params)
+        f_value, compile_value = compile_aot(loss, values, batches)
+        f_grad, compile_grad = compile_aot(jax.value_and_grad(loss), values, batches)
+        forward = repeat(partial(f_value, values, batches), budget_s)
+        both = repeat(partial(f_grad, values, batches), budget_s)
+        out["models"][model] = {
+            "free": list(FREE[model]),
+            "loss_s": forward,
+            "value_and_grad_s": both,
+            "compile_loss_s": compile_value,
+            "compile_value_and_grad_s": compile_grad,
+            "ratio": both["min_s"] / forward["min_s"],
+        }
+        log(f"gradient {model}: {out['models'][model]['ratio']:.2f} x the forward time")
+    return out
+
+
+# --- baselines ---------------------------------------------------------------------------------
+
+
+def _max_difference(forces: np.ndarray, reference: np.ndarray, labels: Sequence[str], dt_s):
+    """The largest ``|forces - reference|`` (N), where it is, as a JSON object."""
+    diff = np.abs(np.asarray(forces) - np.asarray(reference))
+    i, k = np.unravel_index(int(np.argmax(diff)), diff.shape)
+    return {"N": float(diff[i, k]), "protocol": labels[i], "time_s": round(float(k * dt_s), 6)}
+
+
+def accuracy_protocols() -> dict[str, list[tuple[str, mj.Protocol]]]:
+    """Protocols on which the baseline's force is compared, grouped by length (each group one
+    batch): the timing ramps and the Fig. 5B ramps with a 600 ms after-period."""
+    timing = [
+        (f"{v:+g} mm/s", p)
+        for v, p in zip(
+            spread_velocities(BASELINE_CONTRACTIONS),
+            isokinetic_protocols(BASELINE_CONTRACTIONS),
+            strict=True,
+        )
+    ]
+    fig5b = [(f"fig5b {k}", mj.isokinetic(r)) for k, r in mj.paper_ramps("fig5b").items()]
+    return {"ramps": timing, "fig5b": fig5b}
+
+
+def _scipy_forces(model: str, c: baseline_scipy.Constants, protocols: Sequence[mj.Protocol]):
+    """The SciPy baseline's force (N) of each protocol, one contraction at a time."""
+    return [baseline_scipy.simulate(model, c, p.time, p.l_m, p.stimulation) for p in protocols]
+
+
+def bench_scipy(budget_s: float, forward: dict) -> dict:
+    """The NumPy/LSODA H and MH models: contractions/s, the ratio to muscle_jax at
+    :data:`COMPARE_BATCH`, and the largest force difference from muscle_jax."""
+    protocols = isokinetic_protocols(BASELINE_CONTRACTIONS)
+    groups = accuracy_protocols()
+    out: dict[str, Any] = {
+        "integrator": (
+            f"scipy.integrate.solve_ivp LSODA, rtol {baseline_scipy.RTOL:g}, "
+            f"atol {baseline_scipy.ATOL:g}, one contraction at a time"
+        ),
+        "contractions_timed": BASELINE_CONTRACTIONS,
+        "accuracy_protocols": [label for g in groups.values() for label, _ in g],
+        "models": {},
+    }
+    for model in ("h", "mh"):
+        params = mj.load_params(None, model=model)
+        run = partial(_scipy_forces, model, baseline_scipy.Constants(params_to_values(params)))
+        stats = repeat(partial(run, protocols), budget_s)
+        per = {k: stats[k] / len(protocols) for k in ("min_s", "median_s")}
+        worst: dict[str, dict] = {}
+        for dt in (DEFAULT_DT, FINE_DT):
+            found = []
+            for group in groups.values():
+                labels = [label for label, _ in group]
+                batch = [p for _, p in group]
+                ours = mj.sweep(model, params, mj.stack(batch), dt=dt).F
+                found.append(_max_difference(run(batch), ours, labels, batch[0].sample_dt))
+            worst[f"{dt:g}"] = max(found, key=lambda d: d["N"])
+            worst[f"{dt:g}"]["pct_Fo"] = 100 * worst[f"{dt:g}"]["N"] / params.muscle.F_o
+        cps = 1.0 / per["min_s"]
+        out["models"][model] = {
+            "seconds_per_contraction": per,
+            "repeats": stats["repeats"],
+            "contractions_per_s": cps,
+            "speedup": forward["contractions_per_s"][model][str(COMPARE_BATCH)] / cps,
+            "max_force_difference_by_dt_s": worst,
+        }
+        largest = worst[f"{DEFAULT_DT:g}"]["N"]
+        log(f"scipy {model}: {cps:.1f} contractions/s, max |dF| {largest:.4f} N")
+    return out
+
+
+def bench_opensim(budget_s: float, forward: dict) -> dict:
+    """OpenSim's Millard2012EquilibriumMuscle on the timing ramps: contractions/s with and
+    without a 1 kHz force trace, and muscle_jax's H model at :data:`COMPARE_BATCH` against
+    them; ``available: false`` with the reason if OpenSim cannot be imported or run."""
+    try:
+        import baseline_opensim
+        import opensim
+    except ImportError as exc:
+        return {"available": False, "reason": f"opensim is not importable: {exc}"}
+    protocols = isokinetic_protocols(BASELINE_CONTRACTIONS)
+    mtc = baseline_opensim.MillardMTC()
+
+    def run(trace: bool):
+        return [mtc.simulate(p.time, p.l_m * 1e-3, p.stimulation, trace=trace) for p in protocols]
+
+    try:
+        bare = repeat(partial(run, False), budget_s)
+        traced = repeat(partial(run, True), budget_s)
+    except RuntimeError as exc:
+        return {"available": False, "reason": f"OpenSim failed: {exc}"}
+    jax_cps = forward["contractions_per_s"]["h"][str(COMPARE_BATCH)]
+    out: dict[str, Any] = {
+        "available": True,
+        "version": opensim.__version__,
+        "muscle": "Millard2012EquilibriumMuscle, F_o 11.5 N, l_opt 14.2 mm, l_slack 30.8 mm",
+        "integrator_accuracy": baseline_opensim.ACCURACY,
+        "contractions_timed": BASELINE_CONTRACTIONS,
+        "compared_with": f"muscle_jax H model at batch {COMPARE_BATCH}",
+    }
+    for key, stats in (("bare_integration", bare), ("trace_1khz", traced)):
+        cps = len(protocols) / stats["min_s"]
+        out[key] = {
+            "seconds_per_contraction": {
+                k: stats[k] / len(protocols) for k in ("min_s", "median_s")
+            },
+            "repeats": stats["repeats"],
+            "contractions_per_s": cps,
+            "speedup": jax_cps / cps,
+        }
+        log(f"opensim {key}: {cps:.1f} contractions/s")
+    return out
+
+
+def _fit_trials(dataset: Dataset, start: mj.Params) -> list[baseline_fit.FitTrial]:
+    """The dataset's trials for the NumPy fit, each with its subject's element constants."""
+    values = params_to_values(start)
+    return [
+        baseline_fit.FitTrial(
+            {**values, **subject_muscle(dataset, t, start.muscle)._asdict()},
+            t.protocol.time,
+            t.protocol.l_m,
+            t.protocol.stimulation,
+            t.force,
+        )
+        for t in dataset.trials
+    ]
+
+
+def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock) -> dict:
+    """The ED fit of ``FREE["ed"]`` from :data:`FIT_START` on ``trial_ids`` of the reference set:
+    ``fitting.fit`` (L-BFGS through the simulator) against ``least_squares`` on the NumPy model.
+
+    ``fitting.fit`` compiles its loss afresh in every call; its time after compilation is each
+    call's wall time less the compile time JAX reports during it (:class:`CompileClock`), over
+    ``repeats`` calls after the first.
+    """
+    dataset = select_trials(load_dataset(DATA), trial_ids)
+    start = mj.load_params(FIT_START, model="ed")
+    free = FREE["ed"]
+    batches = fitting.make_batches(dataset, start)
+    calls = []
+    for _ in range(1 + repeats):
+        compiled_before, t0 = clock.seconds, time.perf_counter()
+        result = fitting.fit("ed", start, batches, free)
+        calls.append((time.perf_counter() - t0, clock.seconds - compiled_before))
+    warm = [wall - compile_s for wall, compile_s in calls[1:]]
+    final = repeat(partial(evaluate, "ed", result.params, batches, free), 0.0)
+    jax_fit = {
+        "min_s": min(warm),
+        "median_s": statistics.median(warm),
+        "repeats": repeats,
+        "compile_s_per_call": statistics.median(c for _, c in calls[1:]),
+        "first_call": {"wall_s": calls[0][0], "compile_s": calls[0][1]},
+        "final_evaluation_and_uncertainty_s": final["min_s"],
+        "steps": result.steps,
+        "converged": result.converged,
+        "loss_N2": result.loss,
+        "values": result.values,
+    }
+    log(f"fit jax: {jax_fit['min_s']:.2f} s after compilation, loss {result.loss:.6g} N^2")
+    trials = _fit_trials(dataset, start)
+    start_values = [params_to_values(start)[n] for n in free]
+    runs = [baseline_fit.fit_scipy(trials, free, start_values) for _ in range(repeats)]
+    times = [r["seconds"] for r in runs]
+    scipy_fit = {
+        **{k: v for k, v in runs[0].items() if k != "seconds"},
+        "min_s": min(times),
+        "median_s": statistics.median(times),
+        "repeats": repeats,
+        "method": "least_squares trf, 2-point finite-difference Jacobian, x_scale = |start|",
+    }
+    log(f"fit scipy: {scipy_fit['min_s']:.2f} s, loss {scipy_fit['loss_N2']:.6g} N^2")
+    jax_errors = fitting.loss.force_errors("ed", start, batches, {})
+    numpy_errors = baseline_fit.residuals(trials, free, np.asarray(start_values))
+    jax_in_order = np.concatenate([jax_errors[t.id] for t in dataset.trials])
+    return {
+        "trials": list(trial_ids),
+        "samples": len(numpy_errors),
+        "start": FIT_START,
+        "free": list(free),
+        "jax": jax_fit,
+        "scipy": scipy_fit,
+        "speedup": scipy_fit["min_s"] / jax_fit["min_s"],
+        "speedup_first_call": scipy_fit["min_s"] / jax_fit["first_call"]["wall_s"],
+        "numpy_ed_vs_jax_max_force_difference_N": float(
+            np.max(np.abs(jax_in_order - numpy_errors))
+        ),
+    }
+
+
+# --- report ------------------------------------------------------------------------------------
+
+
+def machine() -> dict:
+    """Platform, CPU count and processor of this machine, and JAX's device."""
+    processor = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                processor = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "processor": processor,
+        "jax_device": str(jax.devices()[0]),
+    }
+
+
+def versions() -> dict:
+    """Versions of Python and of the packages the benchmarks use (``None``: not installed)."""
+    out = {"python": platform.python_version()}
+    for name in ("jax", "jaxlib", "numpy", "scipy", "optax", "opensim", "muscle-jax"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _row(*cells: Any) -> str:
+    """One Markdown table row."""
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def _table(header: Sequence[str], rows: list[str]) -> list[str]:
+    """A Markdown table: header, rule, rows and a blank line."""
+    return [_row(*header), _row(*["---"] * len(header)), *rows, ""]
+
+
+def tables(r: dict) -> str:
+    """The results as Markdown: a summary, then one table per benchmark."""
+    n = str(COMPARE_BATCH)
+    cps = r["contractions_per_s"]
+    opensim = r["opensim"]
+    fit = r["fit"]
+    summary = [
+        _row(f"forward, contractions/s at batch {n} ({m})", f"{cps[m][n]:,.0f}") for m in MODELS
+    ]
+    summary += [
+        _row(f"value and gradient / forward, batch {GRADIENT_BATCH} ({m})", f"{v:.2f}")
+        for m, v in r["grad_over_forward"].items()
+    ]
+    for m, v in r["speedup_vs_scipy"].items():
+        worst = r["scipy"]["models"][m]["max_force_difference_by_dt_s"][f"{DEFAULT_DT:g}"]
+        summary.append(_row(f"speed-up over SciPy LSODA ({m}, batch {n})", f"{v:.1f}"))
+        summary.append(
+            _row(
+                f"max force difference from SciPy ({m})",
+                f"{worst['N']:.4f} N ({worst['pct_Fo']:.3f} % F_o)",
+            )
+        )
+    if r["speedup_vs_opensim"] is None:
+        summary.append(_row("speed-up over OpenSim", f"n/a: {opensim['reason']}"))
+    else:
+        for k, v in r["speedup_vs_opensim"].items():
+            summary.append(_row(f"speed-up over OpenSim Millard ({k}, H at batch {n})", f"{v:.1f}"))
+    summary.append(_row("ED fit speed-up over SciPy least_squares", f"{fit['speedup']:.2f}"))
+    summary.append(
+        _row(
+            "ED fit final loss, JAX / SciPy (N²)",
+            f"{fit['jax']['loss_N2']:.6g} / {fit['scipy']['loss_N2']:.6g}",
+        )
+    )
+    lines = [f"Benchmarks ({r['mode']} run, {r['date']}, {r['runtime_s']:.0f} s)", ""]
+    lines += _table(("figure", "value"), summary)
+
+    lines += [
+        "Forward simulation: isokinetic ramps, 0.35 s at dt 0.1 ms "
+        f"({r['ce_steps_per_contraction']} CE steps each)",
+        "",
+    ]
+    rows = []
+    for m in MODELS:
+        for b in r["forward_s"][m]:
+            rows.append(
+                _row(
+                    m,
+                    b,
+                    f"{r['forward_s'][m][b]:.4g}",
+                    f"{r['forward_median_s'][m][b]:.4g}",
+                    f"{r['forward_compile_s'][m][b]:.2f}",
+                    f"{cps[m][b]:,.0f}",
+                    f"{r['ce_steps_per_s'][m][b]:.3g}",
+                )
+            )
+    header = (
+        "model",
+        "batch",
+        "min (s)",
+        "median (s)",
+        "compile (s)",
+        "contractions/s",
+        "CE steps/s",
+    )
+    lines += _table(header, rows)
+
+    lines += [
+        "Parameters as arguments (as above) against parameters folded into the compiled code",
+        "",
+    ]
+    rows = []
+    for m in MODELS:
+        for b, folded in r["forward_params_folded_s"][m].items():
+            plain = r["forward_s"][m][b]
+            rows.append(_row(m, b, f"{plain:.4g}", f"{folded:.4g}", f"{plain / folded:.2f}"))
+    lines += _table(("model", "batch", "arguments (s)", "constants (s)", "ratio"), rows)
+
+    g = r["gradient"]
+    lines += [f"Fitting loss over {g['batch']} contractions: value and gradient against value", ""]
+    rows = [
+        _row(
+            m,
+            ", ".join(d["free"]),
+            f"{d['loss_s']['min_s']:.4g} / {d['loss_s']['median_s']:.4g}",
+            f"{d['value_and_grad_s']['min_s']:.4g} / {d['value_and_grad_s']['median_s']:.4g}",
+            f"{d['ratio']:.2f}",
+            f"{d['compile_loss_s']:.2f} / {d['compile_value_and_grad_s']:.2f}",
+        )
+        for m, d in g["models"].items()
+    ]
+    header = (
+        "model",
+        "free",
+        "loss min / median (s)",
+        "value and gradient min / median (s)",
+        "ratio",
+        "compile loss / v&g (s)",
+    )
+    lines += _table(header, rows)
+
+    s = r["scipy"]
+    lines += [f"SciPy baseline: {s['integrator']}; {s['contractions_timed']} ramps", ""]
+    rows = []
+    for m, d in s["models"].items():
+        coarse, fine = (
+            d["max_force_difference_by_dt_s"][f"{dt:g}"] for dt in (DEFAULT_DT, FINE_DT)
+        )
+        per = d["seconds_per_contraction"]
+        rows.append(
+            _row(
+                m,
+                f"{per['min_s'] * 1e3:.2f} / {per['median_s'] * 1e3:.2f}",
+                f"{d['contractions_per_s']:.1f}",
+                f"{cps[m][n]:,.0f}",
+                f"{d['speedup']:.1f}",
+                f"{coarse['N']:.4f} ({coarse['pct_Fo']:.3f} %), {coarse['protocol']}, "
+                f"t = {coarse['time_s']} s",
+                f"{fine['N']:.4f} ({fine['pct_Fo']:.3f} %)",
+            )
+        )
+    header = (
+        "model",
+        "SciPy ms/contraction min / median",
+        "SciPy contractions/s",
+        f"muscle_jax contractions/s (batch {n})",
+        "speed-up",
+        "max abs(dF), dt 0.1 ms: N (% F_o), where",
+        f"same, dt {FINE_DT * 1e6:g} µs",
+    )
+    lines += _table(header, rows)
+
+    if opensim["available"]:
+        lines += [
+            f"OpenSim {opensim['version']} baseline: {opensim['muscle']}, accuracy "
+            f"{opensim['integrator_accuracy']:g}; against {opensim['compared_with']}",
+            "",
+        ]
+        rows = []
+        for k in ("bare_integration", "trace_1khz"):
+            d = opensim[k]
+            per = d["seconds_per_contraction"]
+            rows.append(
+                _row(
+                    k,
+                    f"{per['min_s'] * 1e3:.1f} / {per['median_s'] * 1e3:.1f}",
+                    f"{d['contractions_per_s']:.1f}",
+                    f"{d['speedup']:.1f}",
+                )
+            )
+        lines += _table(
+            ("OpenSim run", "ms/contraction min / median", "contractions/s", "speed-up"), rows
+        )
+    else:
+        lines += [f"OpenSim baseline: not run ({opensim['reason']})", ""]
+
+    for key in ("fit", "fit_large"):
+        if key not in r:
+            continue
+        f = r[key]
+        lines += [
+            f"ED fit of {', '.join(f['free'])} from {f['start']} on {len(f['trials'])} "
+            f"trials ({f['samples']} samples); NumPy ED model vs muscle_jax: max "
+            f"{f['numpy_ed_vs_jax_max_force_difference_N']:.1e} N",
+            "",
+        ]
+        j, sp = f["jax"], f["scipy"]
+        rows = [
+            _row(
+                "fitting.fit (L-BFGS, gradients through the simulator)",
+                f"{j['min_s']:.2f} / {j['median_s']:.2f}",
+                f"{j['compile_s_per_call']:.2f} (first call {j['first_call']['compile_s']:.2f})",
+                f"{j['first_call']['wall_s']:.2f}",
+                f"{j['loss_N2']:.8g}",
+                f"{j['steps']} steps, final evaluation and uncertainty "
+                f"{j['final_evaluation_and_uncertainty_s']:.2f} s",
+            ),
+            _row(
+                "least_squares (trf, finite differences), NumPy ED",
+                f"{sp['min_s']:.2f} / {sp['median_s']:.2f}",
+                "-",
+                "-",
+                f"{sp['loss_N2']:.8g}",
+                f"{sp['model_evaluations']} evaluations",
+            ),
+        ]
+        header = (
+            "fit",
+            "time after compilation min / median (s)",
+            "compile per call (s)",
+            "first call wall (s)",
+            "loss (N²)",
+            "work",
+        )
+        lines += _table(header, rows)
+        lines += [f"speed-up {f['speedup']:.2f} (first call: {f['speedup_first_call']:.2f})", ""]
+    if r["skipped"]:
+        lines += ["Skipped: " + "; ".join(r["skipped"]), ""]
+    if r["notes"]:
+        lines += ["Notes: " + "; ".join(r["notes"]), ""]
+    m = r["machine"]
+    lines.append(
+        f"Machine: {m['platform']}, {m['cpu_count']} CPUs, {m['processor']}, {m['jax_device']}"
+    )
+    lines.append("Versions: " + ", ".join(f"{k} {v}" for k, v in r["versions"].items() if v))
+    return "\n".join(lines)
+
+
+def run(quick: bool) -> dict:
+    """Every benchmark; the JSON document."""
+    t0 = time.perf_counter()
+    clock = CompileClock()
+    budget, fit_repeats = (0.3, 2) if quick else (2.0, 3)
+    results: dict[str, Any] = {
+        "mode": "quick" if quick else "full",
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "machine": machine(),
+        "versions": versions(),
+        "timing": (
+            "after compilation, jax.block_until_ready, minimum and median of repeats (at least "
+            f"3, until {budget} s per figure); ratios from the minimum times"
+        ),
+        "skipped": [],
+        "notes": [],
+    }
+    results |= bench_forward(budget)
+    gradient = bench_gradient(budget)
+    results["grad_over_forward"] = {m: d["ratio"] for m, d in gradient["models"].items()}
+    results["gradient"] = gradient
+    scipy = bench_scipy(budget, results)
+    results["speedup_vs_scipy"] = {m: d["speedup"] for m, d in scipy["models"].items()}
+    results["scipy"] = scipy
+    opensim = bench_opensim(budget, results)
+    results["speedup_vs_opensim"] = (
+        {k: opensim[k]["speedup"] for k in ("trace_1khz", "bare_integration")}
+        if opensim["available"]
+        else None
+    )
+    results["speedup_vs_opensim_note"] = (
+        f"muscle_jax's H model at batch {COMPARE_BATCH} over OpenSim with a 1 kHz force trace "
+        "(trace_1khz) and integrating without output (bare_integration)"
+        if opensim["available"]
+        else opensim["reason"]
+    )
+    results["opensim"] = opensim
+    fit = bench_fit(FIT_TRIALS, fit_repeats, clock)
+    results["fit_speedup_vs_scipy"] = fit["speedup"]
+    results["fit_loss"] = {"jax": fit["jax"]["loss_N2"], "scipy": fit["scipy"]["loss_N2"]}
+    results["fit"] = fit
+    dataset = load_dataset(DATA)
+    large = [t.id for t in dataset.trials if t.subject in LARGE_FIT_SUBJECTS]
+    if quick:
+        results["skipped"].append(
+            f"the ED fit on all {len(large)} trials of subjects {', '.join(LARGE_FIT_SUBJECTS)} "
+            "(full run only)"
+        )
+        results["notes"].append(
+            "quick run: every timing repeats until 0.3 s (at least 3 calls; full run: 2 s) and "
+            "the fits are repeated twice (full run: 3 times); the 4-trial SciPy fit is the same "
+            "as in the full run, without a cap on evaluations, as it finishes in seconds"
+        )
+    else:
+        results["fit_large"] = bench_fit(large, 2, clock)
+    results["runtime_s"] = time.perf_counter() - t0
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats, no large fit")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of the tables")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=ROOT / "benchmarks" / "results.json",
+        help="where the JSON goes (default benchmarks/results.json)",
+    )
+    args = parser.parse_args()
+    results = run(args.quick)
+    document = json.dumps(results, indent=2, allow_nan=False) + "\n"
+    write_text_atomic(args.out, document)
+    sys.stdout.write(document if args.json else tables(results) + "\n")
+
+
+if __name__ == "__main__":
+    main()
