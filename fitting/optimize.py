@@ -10,6 +10,7 @@ message). The loop state can be checkpointed after every step and resumed.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import time
@@ -261,6 +262,32 @@ def _load_checkpoint(path: Path, template_state, fingerprint: str) -> _Loop:
         raise MuscleJaxError(f"{path}: not a usable fit checkpoint ({exc})") from None
 
 
+@partial(jax.jit, static_argnames=("model", "transform", "dt"))
+def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt):
+    """Loss and gradient at every start's ``z`` (leading axis), compiled once per model, free
+    constants, batch shapes and ``dt``: the parameter values and the data are arguments, so a
+    second fit of the same shape reuses the compiled function."""
+
+    def loss_fn(z):
+        values = dict(zip(transform.names, transform.to_values(z), strict=True))
+        return weighted_loss(model, params, batches, values, dt=dt)
+
+    return jax.vmap(jax.value_and_grad(loss_fn))(Z)
+
+
+@functools.lru_cache(maxsize=16)
+def _solver(optimizer: str, learning_rate: float, steps: int):
+    """The optax transformation and its compiled, vmapped ``update``."""
+    if optimizer == "lbfgs":
+        solver = optax.scale_by_lbfgs()
+    elif optimizer == "adam":
+        schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.01)
+        solver = optax.adam(schedule)
+    else:
+        raise MuscleJaxError(f"unknown optimizer {optimizer!r}; choose 'lbfgs' or 'adam'")
+    return solver, jax.jit(jax.vmap(solver.update))
+
+
 def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, progress, checkpoint):
     """The optimisation loop over all starts at once; returns the best start's point.
 
@@ -274,19 +301,9 @@ def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, pro
     optimizer, learning_rate, steps = opt
     gtol, ftol, patience = stops
 
-    def loss_fn(z):
-        values = dict(zip(transform.names, transform.to_values(z), strict=True))
-        return weighted_loss(model, params, batches, values, dt=dt)
-
-    value_and_grad = jax.jit(jax.vmap(jax.value_and_grad(loss_fn)))
-    if optimizer == "lbfgs":
-        solver = optax.scale_by_lbfgs()
-    elif optimizer == "adam":
-        schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.01)
-        solver = optax.adam(schedule)
-    else:
-        raise MuscleJaxError(f"unknown optimizer {optimizer!r}; choose 'lbfgs' or 'adam'")
-    direction = jax.jit(jax.vmap(solver.update))
+    data = {"params": params, "batches": list(batches)}
+    value_and_grad = partial(_value_and_grad, **data, model=model, transform=transform, dt=dt)
+    solver, direction = _solver(optimizer, learning_rate, steps)
     # scale_by_lbfgs returns the preconditioned gradient; Adam returns the update itself.
     sign = -1.0 if optimizer == "lbfgs" else 1.0
 
