@@ -366,9 +366,8 @@ def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock) -> di
     """The ED fit of ``FREE["ed"]`` from :data:`FIT_START` on ``trial_ids`` of the reference set:
     ``fitting.fit`` (L-BFGS through the simulator) against ``least_squares`` on the NumPy model.
 
-    ``fitting.fit`` compiles its loss afresh in every call; its time after compilation is each
-    call's wall time less the compile time JAX reports during it (:class:`CompileClock`), over
-    ``repeats`` calls after the first.
+    ``fitting.fit``'s time after compilation is each call's wall time less the compile time JAX
+    reports during it (:class:`CompileClock`), over ``repeats`` calls after the first.
     """
     dataset = select_trials(load_dataset(DATA), trial_ids)
     start = mj.load_params(FIT_START, model="ed")
