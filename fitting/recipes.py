@@ -15,6 +15,7 @@ With a dataset of several muscles, a stage uses the matching trial of every musc
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -81,16 +82,7 @@ def stage_trials(dataset: Dataset, stage: Stage) -> Dataset:
     trials = tuple(t for t in dataset.trials if stage.select(t))
     if not trials:
         raise MuscleJaxError(f"recipe stage '{stage.name}': no trial of the dataset fits it")
-    return Dataset(
-        muscle=dataset.muscle,
-        temperature_C=dataset.temperature_C,
-        provenance=dataset.provenance,
-        synthetic=dataset.synthetic,
-        subjects=dataset.subjects,
-        trials=trials,
-        generator=dataset.generator,
-        root=dataset.root,
-    )
+    return dataclasses.replace(dataset, trials=trials)
 
 
 def run_recipe(
@@ -133,16 +125,7 @@ def run_recipe(
         )
         results.append(result)
         params = result.params
-    union = Dataset(
-        muscle=dataset.muscle,
-        temperature_C=dataset.temperature_C,
-        provenance=dataset.provenance,
-        synthetic=dataset.synthetic,
-        subjects=dataset.subjects,
-        trials=tuple(used.values()),
-        generator=dataset.generator,
-        root=dataset.root,
-    )
+    union = dataclasses.replace(dataset, trials=tuple(used.values()))
     free = tuple(name for stage in stages for name in stage.free)
     final = evaluate(
         model,

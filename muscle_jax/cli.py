@@ -14,6 +14,7 @@ parameter sets or protocols), 130 when interrupted.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -406,14 +407,7 @@ def fit_document(result: FitResult, *, data: str, command: str, extra: dict) -> 
 def _fitted_traces(model: str, result: FitResult, dataset: Dataset, dt: float):
     """Time, measured and fitted force of each trial the fit used."""
     used = [t for t in dataset.trials if t.id in result.per_trial_rmse_N]
-    data = Dataset(
-        dataset.muscle,
-        dataset.temperature_C,
-        dataset.provenance,
-        dataset.synthetic,
-        dataset.subjects,
-        tuple(used),
-    )
+    data = dataclasses.replace(dataset, trials=tuple(used))
     time, measured, fitted = {}, {}, {}
     for b in make_batches(data, result.params):
         force = jax.device_get(predict(model, result.params, b, {}, dt=dt))

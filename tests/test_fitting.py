@@ -207,3 +207,25 @@ def test_the_same_seed_gives_the_same_fit(default_params):
     runs = [fit("mh", start, batches, ("T_ec", "T_co"), starts=3, seed=7, steps=15) for _ in "ab"]
     assert runs[0].values == runs[1].values
     assert runs[0].start_losses == runs[1].start_losses
+
+
+def test_paper_recipe_recovers_mh_time_constants(default_params):
+    """The staged recipe on noise-free traces: T_co from a long isometric contraction, then
+    T_ec from a stretch with an after-phase, each normalised."""
+    from fitting.recipes import run_recipe
+
+    true = default_params["mh"]
+    stretch = synthetic("mh", true, ramps=(mj.Ramp(8.0, after=0.6),)).trials[0]
+    iso = mj.isometric(float(mj.elements.optimum_mtc_length(true.muscle)), stim_off=0.85, t_end=0.9)
+    iso_force = np.asarray(mj.simulate("mh", true, iso).F)
+    trials = (
+        Trial("iso", None, iso, iso_force, {"kind": "isometric", "role": "isometric_long"}),
+        stretch,
+    )
+    data = Dataset("rat GM", 30.0, "simulated in the test", True, {}, trials)
+    start = with_values(true, {"T_ec": 1.3 * true.history.T_ec, "T_co": 0.7 * true.history.T_co})
+    final, stages = run_recipe("mh", start, data, dt=mj.DEFAULT_DT, steps=60)
+    assert [s.free for s in stages] == [("T_co",), ("T_ec",)]
+    assert final.converged and set(final.per_trial_rmse_N) == {"iso", "t0"}
+    assert final.values["T_co"] == pytest.approx(true.history.T_co, rel=0.01)
+    assert final.values["T_ec"] == pytest.approx(true.history.T_ec, rel=0.01)
