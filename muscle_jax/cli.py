@@ -74,15 +74,19 @@ def _version() -> str:
         return "unknown"
 
 
-def _add_common(parser: argparse.ArgumentParser, command: str) -> None:
+def _add_model_and_params(parser: argparse.ArgumentParser, role: str) -> None:
+    """``--model`` and ``--params``; ``role`` says what the parameter set is used for."""
     parser.add_argument("--model", required=True, choices=sorted(MODELS), help="history model")
     parser.add_argument(
         "--params",
         metavar="NAME|FILE",
-        help="built-in parameter set or JSON parameter file (default: the model's own set: "
-        + ", ".join(f"{m}: {s}" for m, s in sorted(DEFAULT_SETS.items()))
-        + ")",
+        help=f"built-in parameter set or JSON parameter file: {role} (default: the model's own "
+        "set: " + ", ".join(f"{m}: {s}" for m, s in sorted(DEFAULT_SETS.items())) + ")",
     )
+
+
+def _add_common(parser: argparse.ArgumentParser, command: str) -> None:
+    _add_model_and_params(parser, "the constants simulated")
     parser.add_argument(
         "--amplitude", type=float, metavar="MM", help="ramp amplitude (mm); sets the duration"
     )
@@ -167,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
         "errors (fit.json), a parameter file the simulator loads (params.json) and measured "
         "against fitted traces (fit.png).",
     )
-    fit_cmd.add_argument("--model", required=True, choices=sorted(MODELS), help="history model")
+    _add_model_and_params(fit_cmd, "the starting and fixed constants")
     fit_cmd.add_argument(
         "--data",
         type=Path,
@@ -180,9 +184,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated constants to fit (default: "
         + "; ".join(f"{m}: {','.join(f)}" for m, f in sorted(DEFAULT_FREE.items()))
         + ")",
-    )
-    fit_cmd.add_argument(
-        "--params", metavar="NAME|FILE", help="starting and fixed constants (default: the model's)"
     )
     fit_cmd.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
     fit_cmd.add_argument(

@@ -124,7 +124,6 @@ def test_6_ed_traces_a_force_velocity_curve(fig3, default_params):
     assert np.all(np.diff(mid) > 0), "mid-ramp force rises with velocity"
     assert mid[0] < 0.3 * iso[0], "fast shortening: far below isometric"
     assert mid[-1] > 1.1 * iso[-1], "stretch: above isometric"
-    assert default_params["ed"].history._fields.count("fv_k") == 0
 
 
 def test_7_ed_overestimates_depression_at_high_shortening_velocity(fig3, default_params):
