@@ -1,5 +1,5 @@
-"""The ``muscle-jax`` command: simulate isokinetic contractions, and fit model constants to
-measured force traces.
+"""The ``muscle-jax`` command: simulate isokinetic contractions, fit model constants to measured
+force traces, and regenerate the paper's figures (``reproduce``, :mod:`muscle_jax.report`).
 
 A thin layer over the library, and the one place where the simulator and the fitting layer meet:
 it parses the arguments, calls :func:`muscle_jax.isokinetic_sweep` or :func:`fitting.fit`, and
@@ -33,12 +33,13 @@ from fitting.optimize import FitResult, fit
 from fitting.recipes import PAPER_RECIPES, run_recipe
 from muscle_jax.datasets import Dataset, load_dataset
 from muscle_jax.errors import MuscleJaxError
-from muscle_jax.files import write_text_atomic
+from muscle_jax.files import atomic_open, write_text_atomic
 from muscle_jax.io import write_sweep_csv, write_trace_csv
 from muscle_jax.models import MODELS
 from muscle_jax.params import DEFAULT_SETS, load_params, params_document
 from muscle_jax.plotting import plot_fit, plot_sweep, plot_trace, save_figure
 from muscle_jax.protocols import Ramp
+from muscle_jax.report import FIGURES, build_report, error_table_text
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.sweep import SweepRow, isokinetic_sweep
 
@@ -50,6 +51,7 @@ RESULT_FILES = {
     "simulate": ("trace.csv", "trace.png"),
     "sweep": ("sweep.csv", "sweep.png"),
     "fit": ("fit.json", "params.json", "fit.png"),
+    "reproduce": ("report.md", *FIGURES),
 }
 #: The constants ``muscle-jax fit`` frees when ``--free`` is not given.
 DEFAULT_FREE = {
@@ -209,6 +211,36 @@ def build_parser() -> argparse.ArgumentParser:
         "output folder, written after every step) to the result it would have reached",
     )
     fit_cmd.add_argument("--json", action="store_true", help="print fit.json on stdout too")
+
+    reproduce = commands.add_parser(
+        "reproduce",
+        allow_abbrev=False,
+        help="the paper's Figs 2-5, its seven findings and its Sect. 4.1 errors: report.md",
+        description="Regenerate Ettema & Meijer's Figs 2-5 from the models (default parameter "
+        "sets) and a dataset, check the paper's seven findings on them, and score each model "
+        "against the dataset's isokinetic trials at mid-ramp and in the after-period "
+        "(report.md and the figures' PNGs beside it).",
+    )
+    reproduce.add_argument(
+        "--out", type=Path, required=True, metavar="DIR", help="output folder (must not exist)"
+    )
+    reproduce.add_argument("--force", action="store_true", help="write into an existing --out")
+    reproduce.add_argument(
+        "--dt",
+        type=float,
+        default=DEFAULT_DT,
+        metavar="S",
+        help="integration step (s; must divide the 1 ms sample interval; default %(default)s)",
+    )
+    reproduce.add_argument(
+        "--data",
+        type=Path,
+        metavar="DIR",
+        help="dataset folder to compare with (default: the built-in synthetic rat GM set)",
+    )
+    reproduce.add_argument(
+        "--json", action="store_true", help="print the error table and findings as JSON"
+    )
     return parser
 
 
@@ -514,6 +546,46 @@ def _run_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_reproduce(args: argparse.Namespace) -> int:
+    out = args.out
+    if out.exists() and not args.force:
+        raise UsageError(f"--out {out}: already exists; use --force to write into it")
+    _check_out(out, RESULT_FILES["reproduce"], force=True)
+    dataset = load_dataset(args.data if args.data is not None else REFERENCE_DATA)
+    data = "data/rat_gm" if args.data is None else str(args.data)
+    command = f"{PROG} reproduce --out DIR"
+    if args.data is not None:
+        command += f" --data {args.data}"
+    if args.dt != DEFAULT_DT:
+        command += f" --dt {args.dt:g}"
+    report = build_report(
+        dataset, data=data, command=command, dt=args.dt, progress=sys.stderr.isatty()
+    )
+
+    def write_markdown(path: Path) -> None:
+        with atomic_open(path, binary=True) as fh:
+            fh.write(report.markdown.encode("utf-8"))
+
+    def write_figure(name: str) -> Callable[[Path], Any]:
+        return lambda path: save_figure(report.figures[name], path)
+
+    writers = {"report.md": write_markdown} | {name: write_figure(name) for name in FIGURES}
+    files = _write_outputs(out, writers)
+    if args.json:
+        print(json.dumps(_finite_tree(report.document() | {"files": [str(f) for f in files]})))
+    else:
+        trials = report.table[0].trials
+        print(f"|F_model - F_data| over the {trials} isokinetic trials of {data}, dt {args.dt:g} s")
+        print(error_table_text(report.table))
+        print(report.note)
+        held = sum(f.holds for f in report.findings)
+        print(f"findings: {held} of {len(report.findings)} hold")
+        for f in report.findings:
+            print(f"  {f.number}. {'holds' if f.holds else 'DOES NOT HOLD'}: {f.claim}")
+        print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
 def _error(message: str) -> None:
     """One line on stderr; characters the terminal cannot encode (a lone surrogate in a file
     name, say) are written as backslash escapes rather than failing."""
@@ -530,7 +602,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:
         return 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 2
     args.argv = argv
-    run = {"simulate": _run_simulate, "sweep": _run_sweep, "fit": _run_fit}[args.command]
+    run = {
+        "simulate": _run_simulate,
+        "sweep": _run_sweep,
+        "fit": _run_fit,
+        "reproduce": _run_reproduce,
+    }[args.command]
     try:
         return run(args)
     except (MuscleJaxError, UsageError) as exc:
