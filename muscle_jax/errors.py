@@ -16,3 +16,9 @@ class ProtocolError(MuscleJaxError):
 class DatasetError(MuscleJaxError):
     """A dataset folder (manifest or trial CSV) is invalid; the message names the file, and the
     row and column where relevant."""
+
+
+class DataImportError(MuscleJaxError):
+    """A lab export, or the mapping that says what its columns are, cannot be imported into a
+    dataset (``muscle_jax.importing``), or the stimulation cannot be inferred from its force; the
+    message names the file, and the row, column or key where relevant."""
