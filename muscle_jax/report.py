@@ -185,8 +185,8 @@ class Report:
                     "claim": f.claim,
                     "figure": f.figure,
                     "evidence": f.evidence,
-                    "holds": f.holds,
-                    "values": f.values,
+                    "holds": bool(f.holds),
+                    "values": {k: float(v) for k, v in f.values.items()},
                 }
                 for f in self.findings
             ],
