@@ -34,6 +34,15 @@ from fitting.recipes import PAPER_RECIPES, run_recipe
 from muscle_jax.datasets import Dataset, load_dataset
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.files import atomic_open, write_text_atomic
+from muscle_jax.importing import (
+    ImportReport,
+    import_wide,
+    mapping_document,
+    parse_mapping,
+    read_mapping_document,
+    trial_option,
+    write_import,
+)
 from muscle_jax.io import write_sweep_csv, write_trace_csv
 from muscle_jax.models import MODELS
 from muscle_jax.params import DEFAULT_SETS, load_params, params_document
@@ -241,6 +250,41 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument(
         "--json", action="store_true", help="print the error table and findings as JSON"
     )
+
+    imp = commands.add_parser(
+        "import",
+        allow_abbrev=False,
+        help="import a wide lab export (time, then force/length per trial) as a dataset",
+        description="Import a wide lab export (one time column, then a force and a length column "
+        "per trial) as a dataset folder: manifest.json, one CSV per trial, overview.png. What each "
+        "trial is comes from a mapping file (docs/importing.md) or the options below, which "
+        "override it. Warnings and notes go to stderr.",
+    )
+    imp.add_argument("file", type=Path, metavar="FILE", help="the export (CSV)")
+    imp.add_argument("--mapping", type=Path, metavar="MAP.json", help="mapping file")
+    imp.add_argument("--muscle", metavar="NAME", help="what muscle")
+    imp.add_argument("--temperature", type=float, metavar="C", help="temperature (degrees C)")
+    imp.add_argument("--provenance", metavar="TEXT", help="where the data come from")
+    imp.add_argument(
+        "--length-offset", type=float, metavar="MM", help="MTC length at the file's 0 mm (mm)"
+    )
+    imp.add_argument(
+        "--trial",
+        action="append",
+        default=[],
+        metavar="LABEL:ID[:ROLE[:KEY=VALUE,...]]",
+        help="one trial, e.g. 43:hl43:isometric or 51:hl51:isometric:length_mm=0 (repeat; "
+        "replaces the mapping's trial of that label)",
+    )
+    imp.add_argument(
+        "--stim-on", type=float, metavar="S", help="stimulation onset (s; default: inferred)"
+    )
+    imp.add_argument(
+        "--stim-off", type=float, metavar="S", help="stimulation end (s; default: inferred)"
+    )
+    imp.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder")
+    imp.add_argument("--force", action="store_true", help="replace an existing output folder")
+    imp.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     return parser
 
 
@@ -586,6 +630,81 @@ def _run_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def import_summary(report: ImportReport, dataset: Dataset, out: Path) -> dict[str, Any]:
+    """The JSON summary ``muscle-jax import --json`` prints."""
+    return {
+        "file": str(report.source),
+        "out": str(out),
+        "muscle": dataset.muscle,
+        "stimulation_source": report.stimulation_source,
+        "trials": [
+            {
+                "id": t.id,
+                "role": t.info.get("role"),
+                "samples": len(t.protocol.time),
+                "sample_dt_s": t.protocol.sample_dt,
+                "stim_on_s": t.info.get("stim_on_s"),
+                "stim_off_s": t.info.get("stim_off_s"),
+            }
+            for t in dataset.trials
+        ],
+        "messages": [{"level": m.level, "text": m.text, "trial": m.trial} for m in report.messages],
+    }
+
+
+def _run_import(args: argparse.Namespace) -> int:
+    out = args.out
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not args.force:
+        raise UsageError(f"--out {out}: exists and is not empty; use --force to replace it")
+    base = read_mapping_document(args.mapping) if args.mapping is not None else None
+    where = str(args.mapping) if args.mapping is not None else "the command line"
+    options = [args.muscle, args.temperature, args.provenance, args.length_offset, args.trial]
+    if args.mapping is not None and any(v not in (None, []) for v in options):
+        where += " with the command line's options"
+    doc = mapping_document(
+        base,
+        muscle=args.muscle,
+        temperature_C=args.temperature,
+        provenance=args.provenance,
+        length_offset_mm=args.length_offset,
+        trials=[trial_option(text) for text in args.trial],
+        stim_on_s=args.stim_on,
+        stim_off_s=args.stim_off,
+        where=str(args.mapping),
+    )
+    dataset, report = import_wide(args.file, parse_mapping(doc, where))
+    for line in report.lines():
+        text = f"{PROG}: {line}"
+        print(text.encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
+    write_import(dataset, report, out, overwrite=args.force)
+    if args.json:
+        print(json.dumps(import_summary(report, dataset, out)))
+        return 0
+    lengths = sorted({len(t.protocol.time) for t in dataset.trials})
+    dt = dataset.trials[0].protocol.sample_dt
+    print(
+        f"imported {args.file}: {len(dataset.trials)} trials of "
+        + "/".join(str(n) for n in lengths)
+        + f" samples at {dt:g} s"
+    )
+    for t in dataset.trials:
+        stim = (
+            f"stimulation {t.info['stim_on_s']:g}-{t.info['stim_off_s']:g} s"
+            if t.info.get("stimulated")
+            else "no stimulation"
+        )
+        print(
+            f"  {t.id:>8}  {t.info.get('role')!s:<10}  l_m {t.protocol.l_m[0]:7.2f} to "
+            f"{t.protocol.l_m[-1]:7.2f} mm  {stim}"
+        )
+    print(f"stimulation {report.stimulation_source}")
+    print(f"{len(report.messages)} message(s), {len(report.warnings)} warning(s), on stderr")
+    print(f"wrote {out} (manifest.json, {len(dataset.trials)} trial CSVs, overview.png)")
+    return 0
+
+
 def _error(message: str) -> None:
     """One line on stderr; characters the terminal cannot encode (a lone surrogate in a file
     name, say) are written as backslash escapes rather than failing."""
@@ -607,6 +726,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "sweep": _run_sweep,
         "fit": _run_fit,
         "reproduce": _run_reproduce,
+        "import": _run_import,
     }[args.command]
     try:
         return run(args)
