@@ -19,11 +19,13 @@ from muscle_jax.datasets import (  # noqa: E402
     write_dataset,
 )
 from muscle_jax.errors import (  # noqa: E402
+    DataImportError,
     DatasetError,
     MuscleJaxError,
     ParameterError,
     ProtocolError,
 )
+from muscle_jax.importing import import_wide, load_mapping, write_import  # noqa: E402
 from muscle_jax.models import MODELS, Model, Params  # noqa: E402
 from muscle_jax.params import builtin_names, load_params, save_params  # noqa: E402
 from muscle_jax.protocols import (  # noqa: E402
@@ -43,6 +45,7 @@ from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep  # noqa: E402
 __all__ = [
     "DEFAULT_DT",
     "MODELS",
+    "DataImportError",
     "Dataset",
     "DatasetError",
     "Model",
@@ -56,11 +59,13 @@ __all__ = [
     "Trace",
     "Trial",
     "builtin_names",
+    "import_wide",
     "isokinetic",
     "isokinetic_sweep",
     "isometric",
     "isometric_reference",
     "load_dataset",
+    "load_mapping",
     "load_params",
     "make_protocol",
     "paper_ramps",
@@ -72,4 +77,5 @@ __all__ = [
     "subject_muscle",
     "sweep",
     "write_dataset",
+    "write_import",
 ]
