@@ -8,6 +8,7 @@ dataset's trials.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import re
@@ -225,3 +226,23 @@ def test_bad_data_exits_2_with_one_line_and_writes_nothing(tmp_path):
     assert status == 2 and stdout == ""
     assert stderr.count("\n") == 1 and "'isokinetic'" in stderr
     assert list(out.iterdir()) == []
+
+
+def test_isokinetic_trial_without_its_ramp_is_named(tmp_path):
+    dataset = mj.select_trials(mj.load_dataset(cli.REFERENCE_DATA), ["m1_ramp_-27"])
+    (trial,) = dataset.trials
+    info = {k: v for k, v in trial.info.items() if k != "after_s"}
+    broken = dataclasses.replace(dataset, trials=(dataclasses.replace(trial, info=info),))
+    mj.write_dataset(broken, tmp_path / "broken")
+    argv = ["reproduce", "--out", str(tmp_path / "o"), "--data", str(tmp_path / "broken")]
+    status, stdout, stderr = run(argv)
+    assert status == 2 and stdout == "" and stderr.count("\n") == 1
+    assert "'m1_ramp_-27'" in stderr and "'after_s'" in stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_dt_that_does_not_divide_the_sample_interval(tmp_path):
+    status, stdout, stderr = run(["reproduce", "--out", str(tmp_path / "o"), "--dt", "0.00015"])
+    assert status == 2 and stdout == "" and stderr.count("\n") == 1
+    assert "dt = 0.00015 s must divide" in stderr
+    assert not (tmp_path / "o").exists()
