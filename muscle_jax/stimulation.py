@@ -7,26 +7,28 @@ With force ``F_k`` (N) sampled every ``dt`` seconds, the slope over interval ``k
     d_k = (F_{k+1} - F_k) / dt                                   N/s
     S_k = (d_{k-h} + ... + d_{k+h}) / w = (F_{k+h+1} - F_{k-h}) / (w dt)
 
-``h = max(1, floor(window_s / (2 dt)))`` (``window_s`` = 30 ms: ``h = 1`` at 100 Hz, 15 at 1 kHz).
-The noise of each is its robust spread, ``sigma = 1.4826 median|x - median x|`` (a contraction's
-plateaus and rests are most of a trace, so this is the noise of a flat stretch), and the
-thresholds are ``theta_S = max(n sigma_S, f P)`` and ``theta_d = max(n sigma_d, f P)`` with
-``P = max|S|``, ``n`` = :data:`NOISE_FACTOR` and ``f`` = :data:`PEAK_FRACTION`.
+with ``h = max(1, floor(window_s / (2 dt)))`` (``window_s`` = :data:`WINDOW_S`, 50 ms: ``h = 2``
+at 100 Hz, 25 at 1 kHz). A segment's baseline slope ``b`` and noise ``sigma`` are the median of
+``S`` over it and its robust spread, ``1.4826 median|S - median S|``; the threshold is
+``theta = max(n sigma, f P)`` with ``P = max|S|``, ``n`` = :data:`NOISE_FACTOR`, ``f`` =
+:data:`PEAK_FRACTION`.
 
-- Rise: ``k_r = argmax S`` (it must exceed :data:`MIN_PEAK_TO_NOISE` times ``sigma_S``). Walking
-  back from ``k_r`` while ``S_k > theta_S`` ends at ``r``, the first interval of the rise as the
-  smoothed slope sees it. ``S_r`` averages ``d_{r-h} .. d_{r+h}``, so the onset interval ``k_on``
-  is the first of those whose own slope ``d_k`` exceeds ``theta_d`` (``r`` if none does).
-- Fall: ``k_f = argmin S`` after ``k_r``; the same walk back with the signs turned gives
-  ``k_off``, the first interval over which the force falls.
+- Rise: ``k_r = argmax S``; it must exceed :data:`MIN_PEAK_TO_NOISE` times the noise of the rest
+  before it. Walking back from ``k_r`` while ``S_{k-1} - b > theta`` (``b``, ``theta`` of the
+  rest ``S_h .. S_{k_r - 1}``) ends at ``r``, the first interval whose smoothed slope stands out
+  of the rest. ``S_r`` averages ``d_{r-h} .. d_{r+h}``, and for a sharp rise it is the first to
+  hold the rise's first interval, ``d_{r+h}``: the onset interval is ``k_on = min(r + h, k_r)``.
+- Fall: ``k_f = argmin S`` after ``k_r``; the same walk back with the signs turned, against the
+  plateau ``S_{k_r} .. S_{k_f - 1}``, gives ``k_off``, the first interval over which the force
+  falls below its plateau.
 
 The stimulation is 1 on the samples ``k_on <= k < k_off`` (:func:`stimulation_gate`): a sample's
 stimulation holds over the interval after it (:class:`muscle_jax.Protocol`), so a simulated active
-state starts to rise over the same interval as the measured force, and starts to fall over the
-same interval as the measured force does. The inferred times are therefore the start of the
-*force* response, not the stimulus: they lag the stimulus by the electromechanical delay (a few
-ms, not resolved at 100 Hz), are quantised to the sample interval, and lag further by the time a
-slowly starting rise or fall takes to exceed the noise threshold (``docs/importing.md``).
+state starts to rise (and to fall) over the same interval as the measured force. The inferred
+times are therefore those of the *force* response, not of the stimulus: they lag it by the
+electromechanical delay (a few ms, not resolved at 100 Hz), are quantised to the sample interval,
+and lag further where a rise or fall starts so slowly that its first intervals stay within the
+noise (``docs/importing.md`` gives the sizes measured on simulated traces).
 """
 
 from __future__ import annotations
@@ -39,12 +41,14 @@ import numpy as np
 from muscle_jax.errors import DataImportError
 
 #: Width of the moving average of the force slope (s); at least three samples.
-WINDOW_S = 0.03
-#: Noise thresholds are this many robust standard deviations of the slope.
-NOISE_FACTOR = 3.0
-#: ... or this fraction of the largest smoothed slope, whichever is larger.
-PEAK_FRACTION = 0.02
-#: The steepest rise must exceed this many robust standard deviations of the smoothed slope.
+WINDOW_S = 0.05
+#: The walk back stops where the smoothed slope is within this many robust standard deviations
+#: of its baseline ...
+NOISE_FACTOR = 2.0
+#: ... or within this fraction of the largest smoothed slope, whichever is larger.
+PEAK_FRACTION = 0.01
+#: The steepest rise must exceed this many robust standard deviations of the smoothed slope at
+#: rest before it.
 MIN_PEAK_TO_NOISE = 10.0
 #: Per-trial times further than this many samples from the combined time draw a warning: each
 #: trial's time is quantised to a sample and found where a slope crosses a noise threshold, so two
@@ -68,7 +72,8 @@ class StimulationTimes:
       on_index, off_index: the indices of those samples.
       peak_rise_N_s: the largest smoothed force slope (N/s), at the rise.
       peak_fall_N_s: the most negative smoothed force slope after the rise (N/s), at the fall.
-      noise_N_s: the robust standard deviation of the smoothed slope (N/s).
+      noise_N_s: the robust standard deviation of the smoothed slope over the rest before the
+        rise (N/s).
     """
 
     on_s: float
@@ -103,32 +108,24 @@ def smoothed_slope(force: np.ndarray, sample_dt: float, h: int) -> np.ndarray:
     return s
 
 
-def _thresholds(
-    s_seg: np.ndarray, d_seg: np.ndarray, s_all: np.ndarray, d_all: np.ndarray, peak: float
-) -> tuple[float, float, float]:
-    """``theta_S``, ``theta_d`` and ``sigma_S`` from the noise of one segment of the trace (the
-    rest before the rise, or the plateau before the fall; the whole trace if the segment holds
-    fewer than :data:`_MIN_SEGMENT` intervals)."""
-    if len(s_seg) < _MIN_SEGMENT:
-        s_seg, d_seg = s_all, d_all
-    noise_s, noise_d = _robust_sd(s_seg), _robust_sd(d_seg)
-    theta_s = max(NOISE_FACTOR * noise_s, PEAK_FRACTION * peak)
-    theta_d = max(NOISE_FACTOR * noise_d, PEAK_FRACTION * peak)
-    return theta_s, theta_d, noise_s
+def _baseline(segment: np.ndarray, whole: np.ndarray, peak: float) -> tuple[float, float, float]:
+    """Baseline slope ``b``, threshold ``theta`` and noise ``sigma`` (N/s) of one segment of the
+    smoothed slope (the rest before the rise, or the plateau before the fall; the whole trace if
+    the segment holds fewer than :data:`_MIN_SEGMENT` intervals)."""
+    if len(segment) < _MIN_SEGMENT:
+        segment = whole
+    noise = _robust_sd(segment)
+    return float(np.median(segment)), max(NOISE_FACTOR * noise, PEAK_FRACTION * peak), noise
 
 
-def _edge(
-    s: np.ndarray, d: np.ndarray, k_peak: int, sign: float, theta_s: float, theta_d: float, h: int
-) -> int:
+def _edge(s: np.ndarray, k_peak: int, sign: float, base: float, theta: float, h: int, lo: int):
     """The first interval of the rise (``sign`` = 1) or fall (-1) whose steepest smoothed slope is
-    at ``k_peak``: walk back while ``sign S_k > theta_s``, then the first interval inside the
-    smoothing window of the run's start whose own slope ``sign d_k`` exceeds ``theta_d``."""
+    at ``k_peak``: walk back while ``sign (S_{k-1} - base) > theta`` (not below ``lo``), then
+    shift by the smoothing half-width ``h`` (no further than ``k_peak``)."""
     r = k_peak
-    while r - 1 >= h and sign * s[r - 1] > theta_s:
+    while r - 1 >= lo and sign * (s[r - 1] - base) > theta:
         r -= 1
-    window = np.arange(max(r - h, 0), min(r + h, len(d) - 1) + 1)
-    steep = window[sign * d[window] > theta_d]
-    return int(steep[0]) if steep.size else r
+    return min(r + h, k_peak)
 
 
 def infer_stimulation(
@@ -157,33 +154,32 @@ def infer_stimulation(
             f"{where}: {len(t)} samples are too few to infer the stimulation (at least "
             f"{8 * h + 4} at this sample interval)"
         )
-    d = np.diff(f) / dt
     s = smoothed_slope(f, dt, h)
     end = len(s) - h
     valid = s[h:end]
     peak = float(np.max(np.abs(valid)))
     k_r = h + int(np.argmax(valid))
-    theta_s, theta_d, noise_rest = _thresholds(s[h:k_r], d[:k_r], valid, d, peak)
-    if not s[k_r] > MIN_PEAK_TO_NOISE * noise_rest:
+    base, theta, noise_rest = _baseline(s[h:k_r], valid, peak)
+    if not s[k_r] - base > MIN_PEAK_TO_NOISE * noise_rest:
         raise DataImportError(
             f"{where}: no rise of force stands out of the noise (steepest slope {s[k_r]:.3g} N/s, "
             f"noise {noise_rest:.3g} N/s); give the stimulation times instead"
         )
-    k_on = _edge(s, d, k_r, 1.0, theta_s, theta_d, h)
-    if k_on <= h:
+    k_on = _edge(s, k_r, 1.0, base, theta, h, h)
+    if k_on <= 2 * h:
         raise DataImportError(
             f"{where}: the force already rises at the start of the recording ({t[0]:g} s): no "
             "rest before the onset to infer it from"
         )
     after = s[k_r + 1 : end]
     k_f = k_r + 1 + int(np.argmin(after)) if after.size else k_r
-    theta_s, theta_d, _ = _thresholds(s[k_r:k_f], d[k_r:k_f], valid, d, peak)
-    if not s[k_f] < -theta_s:
+    base, theta, _ = _baseline(s[k_r:k_f], valid, peak)
+    if not -(s[k_f] - base) > theta:
         raise DataImportError(
             f"{where}: the force does not fall after its rise at {t[k_on]:g} s: the end of "
             "stimulation is not in the recording"
         )
-    k_off = max(_edge(s, d, k_f, -1.0, theta_s, theta_d, h), k_on + 1)
+    k_off = max(_edge(s, k_f, -1.0, base, theta, h, k_r + 1), k_on + 1)
     return StimulationTimes(
         on_s=float(t[k_on]),
         off_s=float(t[k_off]),
