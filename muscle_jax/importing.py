@@ -718,7 +718,7 @@ def _parse_trial(i: int, entry: Any, subjects: Mapping[str, Any], where: str) ->
     at = f"{where}: trial {i + 1}"
     if not isinstance(entry, dict):
         raise DataImportError(f"{at}: must be an object with at least 'trial' and 'id'")
-    _check_keys(entry, ("trial",), _TRIAL_KEYS, at)
+    _check_keys(entry, ("trial",), entry, at)
     label = entry["trial"]
     if isinstance(label, bool) or not isinstance(label, str | int) or not str(label).strip():
         raise DataImportError(
@@ -727,6 +727,7 @@ def _parse_trial(i: int, entry: Any, subjects: Mapping[str, Any], where: str) ->
         )
     label = str(label).strip()
     at = f"{where}: trial {i + 1} ({label})"
+    _check_keys(entry, (), _TRIAL_KEYS, at)
     exclude = entry.get("exclude", False)
     if not isinstance(exclude, bool):
         raise DataImportError(f"{at}: 'exclude' must be true or false")

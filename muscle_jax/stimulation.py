@@ -104,7 +104,8 @@ def smoothed_slope(force: np.ndarray, sample_dt: float, h: int) -> np.ndarray:
     n = len(f)
     s = np.full(max(n - 1, 0), np.nan)
     k = np.arange(h, n - 1 - h)
-    s[k] = (f[k + h + 1] - f[k - h]) / ((2 * h + 1) * sample_dt)
+    with np.errstate(over="ignore", invalid="ignore"):
+        s[k] = (f[k + h + 1] - f[k - h]) / ((2 * h + 1) * sample_dt)
     return s
 
 
@@ -157,6 +158,10 @@ def infer_stimulation(
     s = smoothed_slope(f, dt, h)
     end = len(s) - h
     valid = s[h:end]
+    if not np.all(np.isfinite(valid)):
+        raise DataImportError(
+            f"{where}: the force's slope overflows (force up to {np.max(np.abs(f)):.3g} N)"
+        )
     peak = float(np.max(np.abs(valid)))
     k_r = h + int(np.argmax(valid))
     base, theta, noise_rest = _baseline(s[h:k_r], valid, peak)
