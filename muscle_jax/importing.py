@@ -1027,11 +1027,11 @@ def _prepare(tm: TrialMapping, wide: WideTrial, table: WideTable, report: Import
         )
     n = last + 1
     if n < len(table.time):
-        later = {
-            name: int(rows[np.flatnonzero(~np.isnan(values))[-1]])
-            for name, values in ((wide.force_column, force), (wide.length_column, length))
-            if np.flatnonzero(~np.isnan(values))[-1] > last
-        }
+        later = {}
+        for name, values in ((wide.force_column, force), (wide.length_column, length)):
+            filled = np.flatnonzero(~np.isnan(values))
+            if filled.size and filled[-1] > last:
+                later[name] = int(rows[filled[-1]])
         more = "".join(f"; {name!r} holds values to row {r}" for name, r in later.items())
         report.add(
             "note",
@@ -1078,6 +1078,9 @@ def _infer(
             )
         report.stimulation_source = f"given in {Path(mapping.source).name}"
         return mapping.stim_on_s, mapping.stim_off_s, on
+    if not any(p.mapping.is_stimulated for p in prepared):
+        report.stimulation_source = "none: no trial is stimulated"
+        return math.nan, math.nan, 0
     if mapping.infer_from is not None:
         chosen = [p for p in prepared if p.mapping.id in mapping.infer_from]
     else:
@@ -1180,7 +1183,9 @@ def _check_lengths(
             continue
         force[tid] = float(np.median(window))
         length[tid] = float(np.median(p.length_file[:rest]))
-        column[tid] = float(np.nanmedian(p.wide.length[:rest]))
+        recorded = p.wide.length[:rest]
+        recorded = recorded[~np.isnan(recorded)]
+        column[tid] = float(np.median(recorded)) if recorded.size else math.nan
     groups = _clusters(length)
     home = {tid: g for g in groups for tid in g}
 
@@ -1231,10 +1236,14 @@ def _check_lengths(
         p = by_id[tid]
         own = [i for i in home[tid] if i != tid and i not in flagged]
         if p.mapping.length_mm is not None:
+            reads = (
+                f"{column[tid]:+.2f} mm before the stimulation"
+                if math.isfinite(column[tid])
+                else "blank before the stimulation"
+            )
             text = (
-                f"trial {tid}: length column {p.wide.length_column!r} ({column[tid]:+.2f} mm "
-                f"before the stimulation) replaced by {p.mapping.length_mm:g} mm, as the mapping's"
-                " length_mm says"
+                f"trial {tid}: length column {p.wide.length_column!r} ({reads}) replaced by "
+                f"{p.mapping.length_mm:g} mm, as the mapping's length_mm says"
             )
             if own:
                 p_own, _, own_ids = summary(own)
@@ -1297,7 +1306,8 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
     if not prepared:
         raise DataImportError(f"{where}: every trial is excluded; nothing to import")
     on_s, off_s, on = _infer(prepared, mapping, table, report)
-    _check_lengths(prepared, on, table, report)
+    if math.isfinite(on_s):
+        _check_lengths(prepared, on, table, report)
     t = table.time
     trials = []
     for p in prepared:

@@ -864,3 +864,27 @@ def test_small_export_imports(tmp_path):
     dataset, report = import_wide(path, parse_mapping(doc))
     assert [t.id for t in dataset.trials] == ["a", "b", "c"]
     assert report.stimulation["a"] == (0.5, 1.5)
+
+
+def test_all_passive_trials_need_no_stimulation(tmp_path):
+    text, doc = _small_export()
+    path = tmp_path / "e.csv"
+    path.write_text(text)
+    for entry in doc["trials"]:
+        entry["role"] = "passive"
+    dataset, report = import_wide(path, parse_mapping(doc))
+    assert not any(t.protocol.stimulation.any() for t in dataset.trials)
+    assert report.stimulation_source == "none: no trial is stimulated"
+
+
+def test_length_override_of_a_blank_length_column(tmp_path):
+    text, doc = _small_export()
+    lines = text.splitlines()
+    for row in range(2, len(lines) + 1):
+        _set(lines, row, 7, "")
+    path = _write(tmp_path, lines, "e.csv")
+    doc["trials"][2]["length_mm"] = 0.0
+    dataset, report = import_wide(path, parse_mapping(doc))
+    np.testing.assert_array_equal(dataset.trials[2].protocol.l_m, 50.0)
+    (note,) = report.for_trial("c")
+    assert note.startswith("note: trial c: length column 'L3 (mm)' (blank before the stimulation)")
