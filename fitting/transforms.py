@@ -4,6 +4,9 @@ Per constant, by the sign its name requires (:mod:`muscle_jax.params`):
 
 - decay rates (``T_ec``, ``T_co``, ``a``, ``b``, ``c``): ``value = -exp(z)``, always negative;
 - positive or non-negative constants (``xi_ec``, ``F_o``, ``fv_vmax``, ...): ``value = exp(z)``;
+- fractions (MH's permanent ``p_ec``, ``p_co``): ``value = 1 / (1 + exp(-z))``, inside ``(0, 1)``;
+  a fraction that starts at a bound (0, the published model) starts the fit at
+  :data:`FRACTION_MARGIN` from it;
 - any other constant (amplitudes such as ``A``-``D``, slopes of Eq 6): ``value = scale z`` with
   ``scale`` the magnitude of its starting value (1 if that is zero), so that ``z`` is of order 1.
 
@@ -17,14 +20,17 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from muscle_jax.params import NEGATIVE, NON_NEGATIVE, POSITIVE
+from muscle_jax.params import FRACTION, NEGATIVE, NON_NEGATIVE, POSITIVE
+
+#: How far inside ``(0, 1)`` a fraction starting at a bound starts its fit.
+FRACTION_MARGIN = 0.01
 
 
 class Transform(NamedTuple):
     """The map between unconstrained ``z`` (a vector) and the named free constants."""
 
     names: tuple[str, ...]
-    kinds: tuple[str, ...]  # "negative", "positive" or "linear", per name
+    kinds: tuple[str, ...]  # "negative", "positive", "fraction" or "linear", per name
     scales: tuple[float, ...]
 
     def to_values(self, z):
@@ -35,6 +41,8 @@ class Transform(NamedTuple):
                 out.append(-jnp.exp(z[i]))
             elif kind == "positive":
                 out.append(jnp.exp(z[i]))
+            elif kind == "fraction":
+                out.append(1.0 / (1.0 + jnp.exp(-z[i])))
             else:
                 out.append(scale * z[i])
         return jnp.stack(out)
@@ -52,6 +60,11 @@ class Transform(NamedTuple):
                 if not v > 0:
                     raise ValueError(f"{name} must be positive to be fitted, got {v}")
                 z.append(np.log(v))
+            elif kind == "fraction":
+                if not 0.0 <= v <= 1.0:
+                    raise ValueError(f"{name} is a fraction and must lie in [0, 1], got {v}")
+                v = min(max(v, FRACTION_MARGIN), 1.0 - FRACTION_MARGIN)
+                z.append(np.log(v / (1.0 - v)))
             else:
                 z.append(v / scale)
         return np.asarray(z, dtype=float)
@@ -60,11 +73,18 @@ class Transform(NamedTuple):
         """Diagonal Jacobian ``d value / d z`` (for standard errors in the constants' units)."""
         v = np.asarray(self.to_values(jnp.asarray(z)))
         return np.array(
-            [
-                vi if k != "linear" else s
-                for vi, k, s in zip(v, self.kinds, self.scales, strict=True)
-            ]
+            [_slope(kind, vi, s) for vi, kind, s in zip(v, self.kinds, self.scales, strict=True)]
         )
+
+
+def _slope(kind: str, value: float, scale: float) -> float:
+    """``d value / d z`` of one constant: ``value`` for the exponential maps, ``value (1 - value)``
+    for the logistic one, ``scale`` for the linear one."""
+    if kind == "fraction":
+        return value * (1.0 - value)
+    if kind == "linear":
+        return scale
+    return value
 
 
 def make_transform(names, start_values) -> Transform:
@@ -75,6 +95,8 @@ def make_transform(names, start_values) -> Transform:
             kinds.append("negative")
         elif name in POSITIVE or name in NON_NEGATIVE:
             kinds.append("positive")
+        elif name in FRACTION:
+            kinds.append("fraction")
         else:
             kinds.append("linear")
         scales.append(abs(float(v)) if float(v) != 0 else 1.0)

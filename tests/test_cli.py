@@ -74,7 +74,8 @@ def test_simulate_writes_trace_files(simulated):
     assert status == 0
     assert sorted(p.name for p in out.iterdir()) == ["trace.csv", "trace.png"]
     header, rows = read_csv(out / "trace.csv")
-    assert header == [*TRACE_HEADER, "R_ec_l_oce", "R_co_l_oce", "v_ef_l_oce_s"]
+    history = ["R_ec_l_oce", "R_co_l_oce", "P_ec_l_oce", "P_co_l_oce", "v_ef_l_oce_s"]
+    assert header == [*TRACE_HEADER, *history]
     assert len(rows) == DEFAULT_SAMPLES
     assert {len(r) for r in rows} == {len(header)}
     time = np.array([r[0] for r in rows])

@@ -51,11 +51,13 @@ def test_ed_filters_equal_direct_convolution(history):
     np.testing.assert_allclose(np.asarray(dF), expected, rtol=1e-6, atol=1e-12)
 
 
-def test_mh_accumulators_equal_explicit_sum(history):
+@pytest.mark.parametrize("p_ec, p_co", [(0.0, 0.0), (0.3, 0.6)])
+def test_mh_accumulators_equal_explicit_sum(history, p_ec, p_co):
+    """Eq 5a against its unrolled sum, without and with the permanent component."""
     dl, Q = history
     p = mj.load_params(None, model="mh")
     c, v_tau = p.history, p.muscle.v_tau
-    c = c._replace(g_ec_in=0.2)  # exercise the induction weighting of both processes
+    c = c._replace(g_ec_in=0.2, p_ec=p_ec, p_co=p_co)  # exercise both induction weightings
     v = dl / DT
     v_ef = np.concatenate([[0.0], v[:-1]])  # effect weighted at the previous step's velocity
     l_ce_hat = 1.0 + np.cumsum(dl)
@@ -63,30 +65,38 @@ def test_mh_accumulators_equal_explicit_sum(history):
     def body(h, xs):
         q, d, vv, ve, lc = xs
         h = mh_induce(c, h, q, d, vv, v_tau, DT, ve)
-        return h, (h.R_ec, h.R_co, mh_force(c, h, q, lc, v_tau))
+        return h, (h.R_ec, h.R_co, h.P_ec, h.P_co, mh_force(c, h, q, lc, v_tau))
 
     xs = tuple(jnp.asarray(a) for a in (Q, dl, v, v_ef, l_ce_hat))
-    _, (R_ec, R_co, dFh) = jax.lax.scan(body, mh_history_init(), xs)
+    _, (R_ec, R_co, P_ec, P_co, dFh) = jax.lax.scan(body, mh_history_init(), xs)
 
-    # Eq 5a unrolled: R_j(n) = sum over steps i <= n of process j of
-    # Q_i gamma_j_in(v_i) dl_i exp(T_j (n - i + 1) dt).
+    # Eq 5a unrolled: R_j(n) = (1 - p_j) sum over steps i <= n of process j of
+    # Q_i gamma_j_in(v_i) dl_i exp(T_j (n - i + 1) dt); P_j(n) the same sum times p_j, undecayed.
     n = len(dl)
     ec = v > v_tau
-    exp_ec, exp_co = np.empty(n), np.empty(n)
+    exp_R, exp_P = {"ec": np.empty(n), "co": np.empty(n)}, {"ec": np.empty(n), "co": np.empty(n)}
     for k in range(n):
         i = np.arange(k + 1)
         decay = k - i + 1
-        term_ec = Q[i] * np.exp(c.g_ec_in * v[i]) * dl[i] * np.exp(c.T_ec * decay * DT)
-        term_co = Q[i] * np.exp(c.g_co_in * v[i]) * dl[i] * np.exp(c.T_co * decay * DT)
-        exp_ec[k] = np.sum(np.where(ec[i], term_ec, 0.0))
-        exp_co[k] = np.sum(np.where(ec[i], 0.0, term_co))
-    np.testing.assert_allclose(np.asarray(R_ec), exp_ec, rtol=1e-10, atol=1e-15)
-    np.testing.assert_allclose(np.asarray(R_co), exp_co, rtol=1e-10, atol=1e-15)
+        for j, mine, g_in, T, frac in (
+            ("ec", ec[i], c.g_ec_in, c.T_ec, p_ec),
+            ("co", ~ec[i], c.g_co_in, c.T_co, p_co),
+        ):
+            induced = np.where(mine, Q[i] * np.exp(g_in * v[i]) * dl[i], 0.0)
+            exp_R[j][k] = (1.0 - frac) * np.sum(induced * np.exp(T * decay * DT))
+            exp_P[j][k] = frac * np.sum(induced)
+    for got, want in ((R_ec, exp_R["ec"]), (R_co, exp_R["co"])):
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-10, atol=1e-15)
+    for got, want in ((P_ec, exp_P["ec"]), (P_co, exp_P["co"])):
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-10, atol=1e-15)
 
     x = l_ce_hat - c.x_offset
     expected_dF = Q * (
-        (c.f_ec * x + c.h_ec) * np.exp(c.g_ec_ef * v_ef) * exp_ec
-        + (c.f_co * x + c.h_co) * np.exp(c.g_co_ef * np.minimum(v_ef, v_tau)) * exp_co
+        (c.f_ec * x + c.h_ec) * np.exp(c.g_ec_ef * v_ef) * (exp_R["ec"] + exp_P["ec"])
+        + (c.f_co * x + c.h_co)
+        * np.exp(c.g_co_ef * np.minimum(v_ef, v_tau))
+        * (exp_R["co"] + exp_P["co"])
     )
     np.testing.assert_allclose(np.asarray(dFh), expected_dF, rtol=1e-10, atol=1e-15)
-    assert np.any(exp_ec != 0) and np.any(exp_co != 0)
+    assert np.any(exp_R["ec"] != 0) and np.any(exp_R["co"] != 0)
+    assert np.any(exp_P["ec"] != 0) == (p_ec > 0) and np.any(exp_P["co"] != 0) == (p_co > 0)

@@ -212,3 +212,26 @@ def test_simulate_rejects_parameters_of_another_model_and_bad_protocols(default_
         mj.sweep("mh", default_params["mh"], short)
     with pytest.raises(mj.ProtocolError, match="unknown model"):
         mj.simulate("xx", default_params["mh"], proto)
+
+
+def test_mh_permanent_component_keeps_part_of_the_enhancement():
+    """MH's permanent fraction ``p_ec``: 1.5 s (9 decay times of ``T_ec``) after a stretch, the
+    published model's force is back at the isometric one (within 0.5 % ``F_o``: what is left is
+    shortening history of the after-period's creep), while with ``p_ec = 0.5`` a large part of the
+    enhancement remains, carried by the permanent accumulator alone."""
+    p = mj.load_params(None, model="mh")
+    ramp = mj.Ramp(8.0, duration=0.25, after=1.5, relaxation=0.0)
+    protocol = mj.isokinetic(ramp)
+    reference = mj.isometric_reference(ramp, protocol)
+    published, permanent = (
+        mj.simulate("mh", p._replace(history=p.history._replace(p_ec=f)), protocol)
+        for f in (0.0, 0.5)
+    )
+    iso = mj.simulate("mh", p, reference)
+    end = round(ramp.stim_off / 1e-3)
+    assert abs(float(published.F[end] - iso.F[end])) < 5e-3 * p.muscle.F_o
+    enhancement = float(permanent.F[end] - iso.F[end])
+    assert enhancement > 0.1 * p.muscle.F_o
+    hist = permanent.history
+    assert float(hist.R_ec[end]) < 1e-3 * float(hist.P_ec[end])
+    assert float(published.history.P_ec[end]) == 0.0

@@ -30,6 +30,22 @@ than amplifying it; the shortening process was fitted on shortening velocities o
 
 The length ``x`` in Eq 6 is ``l_ce / l_oce - x_offset``: with the default ``x_offset = 1`` it is
 the length relative to optimum (see :class:`MHConstants`).
+
+**Permanent component** (an option, off by default). As published, MH's history is transient: both
+accumulators decay to zero, whereas the force enhancement after stretch (and the depression after
+shortening) of real muscle persists for as long as the muscle stays active. The paper notes that
+MH "could be improved quite easily" with a permanent component. Here a fraction ``p_j`` of each
+step's induction goes into a second, non-decaying accumulator ``P_j``::
+
+    R_j   <- ((1 - p_j) Q gamma_j_in(v_hat) dl + R_j) exp(T_j dt)      Eq 5a, transient part
+    P_j   <-       p_j  Q gamma_j_in(v_hat) dl + P_j                   permanent part
+    dFh    = Q (H_ec gamma_ec_ef (R_ec + P_ec) + H_co gamma_co_ef (R_co + P_co))
+
+so right after the length change the history force is that of the published model, and it then
+decays to the fraction ``p_j`` of its induced size instead of to zero. With ``p_ec = p_co = 0``
+(Table 1, the default) ``P_j`` stays zero and the model is exactly the published one. Like the
+transient part, the permanent one acts through ``Q``: it vanishes from the force when the muscle
+relaxes (each contraction is simulated from rest, so it never carries into the next one).
 """
 
 from __future__ import annotations
@@ -50,6 +66,9 @@ class MHConstants(NamedTuple):
         measures ``x`` from optimum length, which gives the enhancement and depression of
         5–20 % ``F_o`` the paper reports; 0 reads ``x`` as plain normalised length (``H_ec`` near
         29 ``F_o`` per ``l_oce``: a 1 mm stretch of the rat GM would add about 2 ``F_o``).
+      p_ec, p_co: permanent fractions (dimensionless, in ``[0, 1]``): the part of each step's
+        induction that does not decay (the optional permanent component; 0, the published model,
+        by default).
     """
 
     f_ec: float
@@ -63,21 +82,26 @@ class MHConstants(NamedTuple):
     T_ec: float
     T_co: float
     x_offset: float
+    p_ec: float
+    p_co: float
 
 
 class MHHistory(NamedTuple):
-    """State of the two accumulators, ``R_ec`` and ``R_co`` (``l_oce``), and ``v_ef``, the CE
-    velocity (``l_oce``/s) at which the last step evaluated the effect weighting of Eq 7."""
+    """State of the two decaying accumulators, ``R_ec`` and ``R_co``, and of their permanent parts,
+    ``P_ec`` and ``P_co`` (all ``l_oce``), and ``v_ef``, the CE velocity (``l_oce``/s) at which
+    the last step evaluated the effect weighting of Eq 7."""
 
     R_ec: jnp.ndarray
     R_co: jnp.ndarray
+    P_ec: jnp.ndarray
+    P_co: jnp.ndarray
     v_ef: jnp.ndarray
 
 
 def mh_history_init(dtype=jnp.float64) -> MHHistory:
-    """No contraction history: both accumulators empty, at rest."""
+    """No contraction history: all accumulators empty, at rest."""
     zero = jnp.zeros((), dtype)
-    return MHHistory(zero, zero, zero)
+    return MHHistory(zero, zero, zero, zero, zero)
 
 
 def gamma(g, v_hat):
@@ -86,8 +110,9 @@ def gamma(g, v_hat):
 
 
 def mh_induce(c: MHConstants, h: MHHistory, Q, dl_hat, v_hat, v_tau, dt, v_ef) -> MHHistory:
-    """One step of Eq 5a: the process of this step's velocity takes up ``Q gamma_in dl``; both
-    accumulators decay by ``exp(T_j dt)``.
+    """One step of Eq 5a: the process of this step's velocity takes up ``Q gamma_in dl``, the
+    fraction ``p_j`` of it into the permanent ``P_j``, the rest into ``R_j``; both ``R_j`` decay by
+    ``exp(T_j dt)``.
 
     Args:
       dl_hat: CE length change over the step, normalised by ``l_oce``.
@@ -98,15 +123,18 @@ def mh_induce(c: MHConstants, h: MHHistory, Q, dl_hat, v_hat, v_tau, dt, v_ef) -
     induced_ec = jnp.where(eccentric, Q * gamma(c.g_ec_in, v_hat) * dl_hat, 0.0)
     induced_co = jnp.where(eccentric, 0.0, Q * gamma(c.g_co_in, v_hat) * dl_hat)
     return MHHistory(
-        R_ec=(h.R_ec + induced_ec) * jnp.exp(c.T_ec * dt),
-        R_co=(h.R_co + induced_co) * jnp.exp(c.T_co * dt),
+        R_ec=(h.R_ec + (1.0 - c.p_ec) * induced_ec) * jnp.exp(c.T_ec * dt),
+        R_co=(h.R_co + (1.0 - c.p_co) * induced_co) * jnp.exp(c.T_co * dt),
+        P_ec=h.P_ec + c.p_ec * induced_ec,
+        P_co=h.P_co + c.p_co * induced_co,
         v_ef=v_ef,
     )
 
 
 def mh_force(c: MHConstants, h: MHHistory, Q, l_ce_hat, v_tau):
     """History force, Eq 5 with Eq 6: ``dFh`` in units of ``F_o``, effect weighted at ``h.v_ef``
-    (the shortening process at ``min(h.v_ef, v_tau)``).
+    (the shortening process at ``min(h.v_ef, v_tau)``), on the transient and permanent parts
+    together (``R_j + P_j``).
 
     Args:
       l_ce_hat: CE length normalised by ``l_oce``; Eq 6 uses ``x = l_ce_hat - x_offset``.
@@ -115,6 +143,6 @@ def mh_force(c: MHConstants, h: MHHistory, Q, l_ce_hat, v_tau):
     x = l_ce_hat - c.x_offset
     H_ec = c.f_ec * x + c.h_ec
     H_co = c.f_co * x + c.h_co
-    ec = H_ec * gamma(c.g_ec_ef, h.v_ef) * h.R_ec
-    co = H_co * gamma(c.g_co_ef, jnp.minimum(h.v_ef, v_tau)) * h.R_co
+    ec = H_ec * gamma(c.g_ec_ef, h.v_ef) * (h.R_ec + h.P_ec)
+    co = H_co * gamma(c.g_co_ef, jnp.minimum(h.v_ef, v_tau)) * (h.R_co + h.P_co)
     return Q * (ec + co)
