@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
 from fitting.loss import TrialBatch, force_errors, weighted_loss
@@ -32,6 +33,7 @@ from muscle_jax.errors import MuscleJaxError
 from muscle_jax.files import atomic_open
 from muscle_jax.models import Params
 from muscle_jax.params import params_to_values, with_values
+from muscle_jax.sharding import check_mesh
 from muscle_jax.simulate import DEFAULT_DT, resolve_model
 
 #: Spread of the extra starts around the first, in unconstrained units (log units for rates and
@@ -77,6 +79,7 @@ def fit(
     progress: bool | Callable[[int, float], Any] = False,
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
+    mesh: Mesh | None = None,
 ) -> FitResult:
     """Fit the constants named in ``free`` (all others fixed at ``params``) to ``batches``.
 
@@ -94,6 +97,9 @@ def fit(
       checkpoint: a file to which the optimiser state is written after every step (atomically).
       resume: continue from ``checkpoint`` if it holds a checkpoint of this same fit; the result
         is the same as that of an uninterrupted run.
+      mesh: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis: every batch's trials are split
+        across its devices (:mod:`muscle_jax.sharding`; on several hosts every process runs the
+        same ``fit`` call, docs/scaling.md). The final Gauss-Newton uncertainty runs unsplit.
     """
     m = resolve_model(model)
     free = tuple(free)
@@ -109,6 +115,8 @@ def fit(
         raise MuscleJaxError("steps and starts must be at least 1")
     if optimizer not in ("lbfgs", "adam"):
         raise MuscleJaxError(f"unknown optimizer {optimizer!r}; choose 'lbfgs' or 'adam'")
+    if mesh is not None:
+        check_mesh(mesh)
     start_values = [params_to_values(params)[n] for n in free]
     transform = make_transform(free, start_values)
     try:
@@ -129,6 +137,7 @@ def fit(
         dt=dt,
         progress=progress,
         checkpoint=None if checkpoint is None else (checkpoint, resume),
+        mesh=mesh,
     )
     values = [float(v) for v in transform.to_values(jnp.asarray(z_best))]
     fitted = with_values(params, dict(zip(free, values, strict=True)))
@@ -144,6 +153,7 @@ def fit(
         message=message,
         loss_history=history,
         start_losses=losses,
+        mesh=mesh,
     )
 
 
@@ -160,14 +170,16 @@ def evaluate(
     message: str = "",
     loss_history: Sequence[float] = (),
     start_losses: Sequence[float] = (),
+    mesh: Mesh | None = None,
 ) -> FitResult:
     """The :class:`FitResult` of constants ``params`` on ``batches``: loss, RMSE per trial and in
-    all, and the Gauss-Newton uncertainty of the ``free`` constants."""
+    all, and the Gauss-Newton uncertainty of the ``free`` constants (``mesh``: the loss and force
+    errors are split across its devices, the uncertainty is not)."""
     free = tuple(free)
     values = {n: params_to_values(params)[n] for n in free}
     t0 = time.perf_counter()
-    loss = float(weighted_loss(model, params, batches, values, dt=dt))
-    errors = force_errors(model, params, batches, values, dt=dt)
+    loss = float(weighted_loss(model, params, batches, values, dt=dt, mesh=mesh))
+    errors = force_errors(model, params, batches, values, dt=dt, mesh=mesh)
     all_err = np.concatenate(list(errors.values()))
     unc = gauss_newton(model, params, batches, free, list(values.values()), dt=dt)
     if not np.isfinite(loss):
@@ -262,15 +274,15 @@ def _load_checkpoint(path: Path, template_state, fingerprint: str) -> _Loop:
         raise MuscleJaxError(f"{path}: not a usable fit checkpoint ({exc})") from None
 
 
-@partial(jax.jit, static_argnames=("model", "transform", "dt"))
-def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt):
+@partial(jax.jit, static_argnames=("model", "transform", "dt", "mesh"))
+def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt, mesh=None):
     """Loss and gradient at every start's ``z`` (leading axis), compiled once per model, free
-    constants, batch shapes and ``dt``: the parameter values and the data are arguments, so a
-    second fit of the same shape reuses the compiled function."""
+    constants, batch shapes, ``dt`` and mesh: the parameter values and the data are arguments, so
+    a second fit of the same shape reuses the compiled function."""
 
     def loss_fn(z):
         values = dict(zip(transform.names, transform.to_values(z), strict=True))
-        return weighted_loss(model, params, batches, values, dt=dt)
+        return weighted_loss(model, params, batches, values, dt=dt, mesh=mesh)
 
     return jax.vmap(jax.value_and_grad(loss_fn))(Z)
 
@@ -288,7 +300,9 @@ def _solver(optimizer: str, learning_rate: float, steps: int):
     return solver, jax.jit(jax.vmap(solver.update))
 
 
-def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, progress, checkpoint):
+def _run(
+    model, params, batches, transform: Transform, Z, *, opt, stops, dt, progress, checkpoint, mesh
+):
     """The optimisation loop over all starts at once; returns the best start's point.
 
     L-BFGS: optax's L-BFGS direction (``scale_by_lbfgs``) with a backtracking (Armijo) line search
@@ -296,13 +310,16 @@ def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, pro
     optax's Adam with a cosine-decayed learning rate. Either way a trial step to a NaN or inf loss
     is halved until the loss is finite again; a start for which no halving helps stops at its last
     good point. ``checkpoint`` is ``(path, resume)`` or ``None``: the loop state is written there
-    after every step, and with ``resume`` a checkpoint of the same fit is continued.
+    after every step, and with ``resume`` a checkpoint of the same fit is continued. ``mesh``
+    (or ``None``) splits every batch's trials across its devices.
     """
     optimizer, learning_rate, steps = opt
     gtol, ftol, patience = stops
 
     data = {"params": params, "batches": list(batches)}
-    value_and_grad = partial(_value_and_grad, **data, model=model, transform=transform, dt=dt)
+    value_and_grad = partial(
+        _value_and_grad, **data, model=model, transform=transform, dt=dt, mesh=mesh
+    )
     solver, direction = _solver(optimizer, learning_rate, steps)
     # scale_by_lbfgs returns the preconditioned gradient; Adam returns the update itself.
     sign = -1.0 if optimizer == "lbfgs" else 1.0
@@ -333,7 +350,13 @@ def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, pro
     bar = tqdm(total=steps, initial=loop.n, desc="fit", unit="step", leave=False, disable=quiet_bar)
     try:
         while loop.n < steps and not np.all(loop.done):
-            loop = _step(loop, value_and_grad, direction, sign, optimizer, (gtol, ftol, patience))
+            restart = None
+            if optimizer == "lbfgs":
+                state, restart = _restart_lbfgs(solver, loop)
+                loop = loop._replace(state=state)
+            loop = _step(
+                loop, value_and_grad, direction, sign, optimizer, (gtol, ftol, patience), restart
+            )
             if path is not None:
                 _save_checkpoint(path, loop, fingerprint)
             bar.update(1)
@@ -358,11 +381,35 @@ def _run(model, params, batches, transform: Transform, Z, *, opt, stops, dt, pro
     return loop.Z[i], loop.history, [float(x) for x in f], converged, loop.n, message
 
 
-def _step(loop: _Loop, value_and_grad, direction, sign, optimizer, stops) -> _Loop:
-    """One optimiser step of every start that is not done."""
+def _restart_lbfgs(solver, loop: _Loop):
+    """The L-BFGS state, restarted for every start whose last step had no positive curvature.
+
+    L-BFGS assumes ``s . y > 0`` for the step ``s`` and gradient change ``y`` it stores; where the
+    loss is not convex along the last step (for example near the bound of a fraction's logistic
+    transform, as when a permanent fraction is freed from 0) that pair turns the next direction
+    uphill. Those starts forget their curvature memory and take a steepest-descent step of unit
+    length in ``z`` (which the line search shortens where it must). Returns the state and which
+    starts restarted.
+    """
+    state = loop.state
+    s = loop.Z - np.asarray(state.params)
+    y = loop.g - np.asarray(state.updates)
+    restart = (np.asarray(state.count) > 0) & (np.sum(s * y, axis=1) <= 0)
+    if not np.any(restart):
+        return state, restart
+    fresh = jax.vmap(solver.init)(jnp.asarray(loop.Z))
+    return jax.tree_util.tree_map(partial(_keep, restart), fresh, state), restart
+
+
+def _step(loop: _Loop, value_and_grad, direction, sign, optimizer, stops, restart=None) -> _Loop:
+    """One optimiser step of every start that is not done; the starts in ``restart`` take a
+    unit steepest-descent step (see :func:`_restart_lbfgs`)."""
     gtol, ftol, patience = stops
     d, state_next = direction(jnp.asarray(loop.g), loop.state, jnp.asarray(loop.Z))
     step = sign * np.asarray(d)
+    if restart is not None and np.any(restart):
+        norm = np.maximum(np.linalg.norm(loop.g, axis=1, keepdims=True), 1e-300)
+        step = np.where(restart[:, None], -loop.g / norm, step)
     Z_try, f_try, g_try, accept = _backtrack(
         value_and_grad, loop.Z, loop.f, loop.g, step, armijo=optimizer == "lbfgs"
     )

@@ -229,3 +229,28 @@ def test_paper_recipe_recovers_mh_time_constants(default_params):
     assert final.converged and set(final.per_trial_rmse_N) == {"iso", "t0"}
     assert final.values["T_co"] == pytest.approx(true.history.T_co, rel=0.01)
     assert final.values["T_ec"] == pytest.approx(true.history.T_ec, rel=0.01)
+
+
+def test_mh_permanent_fraction_is_recovered_from_the_published_start(default_params):
+    """Freeing ``p_ec`` from 0 (the published MH) finds the permanent fraction that made the
+    data; the logistic transform starts it at ``FRACTION_MARGIN`` inside its bound."""
+    true = with_values(default_params["mh"], {"p_ec": 0.4})
+    data = synthetic("mh", true, ramps=(mj.Ramp(8.0, after=0.6),))
+    start = default_params["mh"]
+    result = fit("mh", start, make_batches(data, start), ("p_ec",), steps=60)
+    assert result.converged, result.message
+    assert result.values["p_ec"] == pytest.approx(0.4, rel=0.01)
+    assert result.rmse_N < 1e-4
+
+
+def test_fraction_transform_round_trips_and_keeps_inside_the_bounds():
+    t = make_transform(["p_ec", "p_co"], [0.25, 0.0])
+    z = t.to_z([0.25, 0.0])
+    values = np.asarray(t.to_values(jnp.asarray(z)))
+    assert values[0] == pytest.approx(0.25, rel=1e-12)
+    assert values[1] == pytest.approx(0.01, rel=1e-12)  # a start on the bound moves inside
+    eps = 1e-6
+    numeric = (np.asarray(t.to_values(jnp.asarray(z + eps))) - values) / eps
+    np.testing.assert_allclose(t.dvalue_dz(z), numeric, rtol=1e-4)
+    with pytest.raises(ValueError, match="fraction"):
+        t.to_z([1.5, 0.2])
