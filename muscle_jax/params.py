@@ -10,8 +10,9 @@ A parameter file is JSON::
 ``values`` of a file override those of its ``base`` (a built-in name, or a path relative to the
 file). The built-in sets live in
 ``muscle_jax/parameter_sets/``: ``rat_gm`` (elements, Table 3), ``mh_table1`` (MH, Table 1),
-``ed_table2`` (ED, Table 2 verbatim) and ``ed_default`` (ED amplitudes giving physiological
-forces; see its file for how they were chosen).
+``ed_table2`` (ED, Table 2 verbatim), ``ed_default`` (ED amplitudes giving physiological
+forces; see its file for how they were chosen) and ``cat_soleus`` (elements of the cat soleus of
+Herzog & Leonard's recordings, starting values for fitting).
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ POSITIVE = frozenset(
     | {"tau_decay"}
 )
 NON_NEGATIVE = frozenset({"pee_p", "xi_co", "xi_ec"})
+#: Constants that are fractions, in ``[0, 1]``: MH's permanent fractions.
+FRACTION = frozenset({"p_ec", "p_co"})
 
 #: The range of each constant over which the models are tested (property-based tests draw
 #: parameter sets from it: every model gives finite forces, a non-negative SEE force and finite
@@ -74,6 +77,8 @@ TESTED_RANGES: dict[str, tuple[float, float]] = {
     "g_co_in": (0.0, 0.6),
     "T_ec": (-20.0, -1.0),
     "T_co": (-10.0, -0.5),
+    "p_ec": (0.0, 1.0),
+    "p_co": (0.0, 1.0),
     "A": (0.0, 3.0),
     "B": (-60.0, 40.0),
     "C": (0.0, 400.0),
@@ -165,6 +170,8 @@ def _check(name: str, value: Any, where: str) -> float:
         raise ParameterError(f"{where}: key {name!r} must be > 0, got {value}")
     if name in NON_NEGATIVE and value < 0:
         raise ParameterError(f"{where}: key {name!r} must be >= 0, got {value}")
+    if name in FRACTION and not 0.0 <= value <= 1.0:
+        raise ParameterError(f"{where}: key {name!r} is a fraction and must lie in [0, 1]")
     return value
 
 
@@ -219,6 +226,8 @@ def check_params(model: Model, params: Any, where: str = "parameters") -> None:
             raise ParameterError(f"{where}: {name!r} must be > 0, got {value}")
         if name in NON_NEGATIVE and np.any(a < 0):
             raise ParameterError(f"{where}: {name!r} must be >= 0, got {value}")
+        if name in FRACTION and np.any((a < 0) | (a > 1)):
+            raise ParameterError(f"{where}: {name!r} is a fraction and must lie in [0, 1]")
         if name == "fv_c_ec" and np.any(a <= 1):
             raise ParameterError(f"{where}: 'fv_c_ec' (eccentric asymptote) must be > 1")
         if name == "Q_min" and np.any((a < 0) | (a >= 1)):
@@ -251,7 +260,10 @@ def load_params(source: str | os.PathLike | None = None, *, model: str | None = 
         default set (:data:`DEFAULT_SETS`).
       model: ``"h"``, ``"mh"`` or ``"ed"``. Needed for element-only sets (``rat_gm``); otherwise
         it must agree with the file's own ``model``, except that any set can serve the H model
-        (its history constants are then ignored).
+        (its history constants are then ignored), and an element-only or H set (``cat_soleus``, or
+        the ``params.json`` of an H fit) serves MH and ED with the history constants of the
+        model's default set (:data:`DEFAULT_SETS`) filled in: the element constants are shared
+        by all three models.
     """
     if source is None:
         if model is None:
@@ -262,10 +274,15 @@ def load_params(source: str | os.PathLike | None = None, *, model: str | None = 
     if name is None:
         raise ParameterError(f"{where}: the set names no model; say which (model=...)")
     target = _model(name)
-    if file_model is not None and file_model != target.name and target.name != "h":
+    if file_model not in (None, "h", target.name) and target.name != "h":
         raise ParameterError(f"{where}: a set for model {file_model!r}, not {target.name!r}")
     if target.name == "h":
         values = {k: v for k, v in values.items() if k in Muscle._fields}
+    elif file_model in (None, "h"):
+        defaults, _, _ = _values(DEFAULT_SETS[target.name])
+        fields = (*Muscle._fields, *target.constants._fields)
+        history = {k: defaults[k] for k in target.constants._fields}
+        values = {**history, **{k: v for k, v in values.items() if k in fields}}
     return params_from_values(target, values, where)
 
 

@@ -11,6 +11,7 @@ from muscle_jax.params import params_to_values
 
 #: The model each built-in set is loaded for.
 BUILTIN_MODELS = {
+    "cat_soleus": "h",
     "rat_gm": "h",
     "mh_table1": "mh",
     "ed_table2": "ed",
@@ -232,6 +233,12 @@ def test_q_min_outside_unit_interval(value, tmp_path):
         mj.load_params(path)
 
 
+@pytest.mark.parametrize("name, value", [("p_ec", 1.2), ("p_co", -0.1)])
+def test_permanent_fraction_outside_unit_interval(name, value, tmp_path):
+    with pytest.raises(mj.ParameterError, match=f"'{name}' is a fraction and must lie in"):
+        mj.load_params(_mh_file(tmp_path, **{name: value}))
+
+
 def test_q_min_zero_is_allowed(tmp_path):
     assert mj.load_params(_mh_file(tmp_path, Q_min=0.0)).muscle.Q_min == 0.0
 
@@ -363,3 +370,17 @@ def test_enormous_file_is_refused_before_reading(tmp_path):
     with pytest.raises(mj.ParameterError, match="far too large") as info:
         mj.load_params(path, model="mh")
     assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("model", ["mh", "ed"])
+def test_element_set_serves_history_models_with_default_history(model, tmp_path):
+    """An element-only set, or an H fit's saved file, gives MH and ED their default history
+    constants and its own element constants."""
+    default = mj.load_params(None, model=model)
+    h = mj.load_params("rat_gm", model="h")
+    h = h._replace(muscle=h.muscle._replace(F_o=17.25))
+    path = mj.save_params(h, tmp_path / "h.json", model="h")
+    for source in ("rat_gm", path):
+        p = mj.load_params(source, model=model)
+        assert p.history == default.history
+    assert mj.load_params(path, model=model).muscle == h.muscle
