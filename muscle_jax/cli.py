@@ -31,7 +31,7 @@ import jax
 from fitting.loss import make_batches, predict
 from fitting.optimize import FitResult, fit
 from fitting.recipes import PAPER_RECIPES, run_recipe
-from muscle_jax.datasets import Dataset, load_dataset
+from muscle_jax.datasets import Dataset, load_dataset, select_trials
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.files import atomic_open, write_text_atomic
 from muscle_jax.importing import (
@@ -188,6 +188,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="DIR",
         help="dataset folder (docs/datasets.md; default: the built-in synthetic rat GM set)",
+    )
+    fit_cmd.add_argument(
+        "--trials",
+        metavar="IDS",
+        help="comma-separated trial ids or roles to fit (default: every trial of the dataset)",
     )
     fit_cmd.add_argument(
         "--free",
@@ -499,6 +504,9 @@ def _fitted_traces(model: str, result: FitResult, dataset: Dataset, dt: float):
 def _run_fit(args: argparse.Namespace) -> int:
     data_dir = args.data if args.data is not None else REFERENCE_DATA
     dataset = load_dataset(data_dir)
+    trials = [n.strip() for n in (args.trials or "").split(",") if n.strip()]
+    if trials:
+        dataset = select_trials(dataset, trials)
     params_name = args.params if args.params is not None else DEFAULT_SETS[args.model]
     params = load_params(args.params, model=args.model)
     out = args.out if args.out is not None else Path("out") / f"fit-{args.model}"
@@ -541,6 +549,7 @@ def _run_fit(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "recipe": args.recipe,
         "dt_s": args.dt,
+        "trials": [t.id for t in dataset.trials],
     }
     doc = fit_document(result, data=str(data_dir), command=command, extra=extra)
     provenance = {

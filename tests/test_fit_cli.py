@@ -92,6 +92,7 @@ def test_fit_writes_three_files_and_the_json(small_dataset, start_file, tmp_path
         (["--recipe", "paper", "--free", "T_ec"], "exclude each other"),
         (["--steps", "0"], "at least 1"),
         (["--data", "/nonexistent/folder"], "not a dataset folder"),
+        (["--trials", "t0,nope"], "no trial has the id or role ['nope']"),
     ],
 )
 def test_fit_bad_input_exits_2(extra, message, small_dataset, tmp_path):
@@ -99,6 +100,19 @@ def test_fit_bad_input_exits_2(extra, message, small_dataset, tmp_path):
     status, stdout, stderr = run([*argv, *extra])
     assert status == 2 and stdout == ""
     assert message in stderr and len(stderr.strip().splitlines()) == 1
+
+
+def test_fit_on_chosen_trials(small_dataset, start_file, tmp_path):
+    """``--trials`` fits the named trials only, and fit.json says which."""
+    out = tmp_path / "fit-t1"
+    argv = ["fit", "--model", "mh", "--data", str(small_dataset), "--params", str(start_file)]
+    status, stdout, _ = run(
+        [*argv, "--trials", "t1", "--free", "T_ec", "--out", str(out), "--json"]
+    )
+    assert status == 0
+    doc = json.loads(stdout)
+    assert set(doc["per_trial_rmse_N"]) == {"t1"} and doc["n_samples"] == 351
+    assert doc["trials"] == ["t1"]
 
 
 def test_no_paper_recipe_for_hill(small_dataset, tmp_path):
