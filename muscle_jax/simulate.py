@@ -3,6 +3,13 @@ a whole contraction.
 
 The outer scan runs over the protocol's sample intervals, the inner one over the ``dt`` steps
 inside each; the outputs are observed once per sample, at the protocol's own times.
+
+Reverse mode through a plain scan stores every step's intermediate values (1.5 GB for the MH
+fitting loss over 64 contractions of 10 s at ``dt`` = 0.1 ms). The sample intervals
+are therefore scanned in chunks of about :data:`REMAT_STEPS` CE steps whose body is
+rematerialised (``jax.checkpoint``): the backward pass stores only the state at each chunk's
+start and recomputes the chunk's steps, so memory grows with the number of chunks, not of steps
+(docs/numerics.md, "Checkpointing"; ``python benchmarks/memory.py``).
 """
 
 from __future__ import annotations
@@ -25,6 +32,9 @@ from muscle_jax.protocols import Protocol, check_protocol
 DEFAULT_DT = 1e-4
 #: Safeguarded Newton iterations per step, warm-started from the previous step's root.
 NEWTON_ITERATIONS = 4
+#: CE steps per rematerialised chunk of the scan (a whole number of samples, at least one): 10
+#: samples at the default ``dt`` and 1 kHz sampling (``python benchmarks/memory.py``).
+REMAT_STEPS = 100
 
 
 class Trace(NamedTuple):
@@ -77,8 +87,55 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), tree)
 
 
-@partial(jax.jit, static_argnames=("model", "dt", "iterations", "dtype"))
-def _simulate(model: Model, params: Params, protocol: Protocol, dt, iterations, dtype) -> Trace:
+def chunk_samples(remat_steps: int, n_sub: int, n_intervals: int) -> int:
+    """Sample intervals per rematerialised chunk: ``max(1, remat_steps // n_sub)``, at most
+    ``n_intervals``; 0 (a plain scan) when ``remat_steps`` is 0."""
+    if remat_steps < 0:
+        raise ProtocolError(
+            f"remat_steps must be 0 (off) or a positive step count, got {remat_steps}"
+        )
+    if remat_steps == 0:
+        return 0
+    return min(max(1, remat_steps // n_sub), n_intervals)
+
+
+def _remat_scan(interval, state, xs, chunk: int):
+    """``lax.scan(interval, state, xs)`` in rematerialised chunks of ``chunk`` intervals.
+
+    The intervals are padded to a whole number of chunks by repeating the last one; a padded
+    interval leaves the state as it was (``jnp.where``) and its outputs are dropped, so the
+    result is that of the plain scan.
+    """
+    n = xs[0].shape[0]
+    chunks = -(-n // chunk)
+    pad = chunks * chunk - n
+
+    def masked(state, xs_real):
+        xs, is_real = xs_real
+        new, out = interval(state, xs)
+        return jax.tree_util.tree_map(partial(jnp.where, is_real), new, state), out
+
+    if pad:
+        xs = tuple(jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in xs)
+        xs, step = (xs, jnp.arange(chunks * chunk) < n), masked
+    else:
+        step = interval
+
+    def run_chunk(state, chunk_xs):
+        return lax.scan(step, state, chunk_xs)
+
+    body = jax.checkpoint(run_chunk, prevent_cse=False)
+    grouped = jax.tree_util.tree_map(lambda x: x.reshape((chunks, chunk, *x.shape[1:])), xs)
+    state, outs = lax.scan(body, state, grouped)
+    return state, jax.tree_util.tree_map(
+        lambda x: x.reshape((chunks * chunk, *x.shape[2:]))[:n], outs
+    )
+
+
+@partial(jax.jit, static_argnames=("model", "dt", "iterations", "dtype", "remat_steps"))
+def _simulate(
+    model: Model, params: Params, protocol: Protocol, dt, iterations, dtype, remat_steps
+) -> Trace:
     params = _cast(params, dtype)
     time, l_m, stim = (
         jnp.asarray(x, dtype) for x in (protocol.time, protocol.l_m, protocol.stimulation)
@@ -97,7 +154,12 @@ def _simulate(model: Model, params: Params, protocol: Protocol, dt, iterations, 
         return state, observe(model, params, state, l_end, dt)
 
     state0 = model.init(params, l_m[0])
-    _, outs = lax.scan(interval, state0, (l_m[:-1], l_m[1:], stim[:-1]))
+    xs = (l_m[:-1], l_m[1:], stim[:-1])
+    chunk = chunk_samples(remat_steps, n_sub, l_m.shape[0] - 1)
+    if chunk:
+        _, outs = _remat_scan(interval, state0, xs, chunk)
+    else:
+        _, outs = lax.scan(interval, state0, xs)
     first = observe(model, params, state0, l_m[0], dt)
     outs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, outs)
     return Trace(time=time, l_m=l_m, stimulation=stim, **outs._asdict())
@@ -111,6 +173,7 @@ def simulate(
     dt: float = DEFAULT_DT,
     iterations: int = NEWTON_ITERATIONS,
     dtype: Any = jnp.float64,
+    remat_steps: int = REMAT_STEPS,
 ) -> Trace:
     """Simulate one contraction of ``model`` with ``params`` driven by ``protocol``.
 
@@ -124,6 +187,9 @@ def simulate(
       dt: integration step (s); must divide the protocol's sample interval.
       iterations: Newton iterations per step of the implicit CE solve.
       dtype: ``jnp.float64`` (default) or ``jnp.float32`` (docs/numerics.md gives its accuracy).
+      remat_steps: CE steps per rematerialised chunk of the scan (rounded down to whole samples,
+        at least one); 0 turns checkpointing off. Only the gradient's memory and time depend on
+        it: the values are those of the plain scan.
 
     Raises :class:`~muscle_jax.errors.ParameterError` or
     :class:`~muscle_jax.errors.ProtocolError` for invalid inputs (checked where they are concrete,
@@ -132,5 +198,8 @@ def simulate(
     m = resolve_model(model)
     check_params(m, params)
     check_protocol(protocol)
-    substeps(protocol, dt)
-    return _simulate(m, params, protocol, float(dt), int(iterations), jnp.dtype(dtype))
+    n_sub = substeps(protocol, dt)
+    chunk_samples(int(remat_steps), n_sub, 1)
+    return _simulate(
+        m, params, protocol, float(dt), int(iterations), jnp.dtype(dtype), int(remat_steps)
+    )
