@@ -669,8 +669,10 @@ def _run_import(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: exists and is not empty; use --force to replace it")
     base = read_mapping_document(args.mapping) if args.mapping is not None else None
     where = str(args.mapping) if args.mapping is not None else "the command line"
-    options = [args.muscle, args.temperature, args.provenance, args.length_offset, args.trial]
-    if args.mapping is not None and any(v not in (None, []) for v in options):
+    given = (args.muscle, args.temperature, args.provenance, args.length_offset)
+    if args.mapping is not None and (
+        args.trial or any(v is not None for v in (*given, args.stim_on, args.stim_off))
+    ):
         where += " with the command line's options"
     doc = mapping_document(
         base,

@@ -325,9 +325,9 @@ def test_missing_length_column(tmp_path, mapping_7b):
 @pytest.mark.parametrize(
     ("header", "expected"),
     [
-        ("Stim (V)", "not a time, force or length column"),
-        ("F51 (kN)", "unknown force unit 'kN' (use 'N' or 'mN')"),
-        ("F51", "no unit in the name"),
+        pytest.param("Stim (V)", "not a time, force or length column", id="unknown-name"),
+        pytest.param("F51 (kN)", "unknown force unit 'kN' (use 'N' or 'mN')", id="unknown-unit"),
+        pytest.param("F51", "no unit in the name", id="no-unit"),
     ],
 )
 def test_unknown_header(tmp_path, mapping_7b, header, expected):
@@ -489,47 +489,76 @@ def test_file_trial_missing_from_the_mapping_is_refused():
 @pytest.mark.parametrize(
     ("edit", "expected"),
     [
-        (lambda d: d.update(colour="red"), "m.json: unknown key(s) ['colour']; allowed are"),
-        (lambda d: d.pop("length_offset_mm"), "m.json: missing key(s) ['length_offset_mm']"),
-        (lambda d: d.update(format="x/2"), "m.json: 'format' must be 'muscle-jax-import/1'"),
-        (
+        pytest.param(
+            lambda d: d.update(colour="red"),
+            "m.json: unknown key(s) ['colour']; allowed are",
+            id="unknown-key",
+        ),
+        pytest.param(
+            lambda d: d.pop("length_offset_mm"),
+            "m.json: missing key(s) ['length_offset_mm']",
+            id="missing-key",
+        ),
+        pytest.param(
+            lambda d: d.update(format="x/2"),
+            "m.json: 'format' must be 'muscle-jax-import/1'",
+            id="wrong-format",
+        ),
+        pytest.param(
             lambda d: d["trials"][1].update(id="hl51"),
             "m.json: trial 2 (52): duplicate id 'hl51' (also trial 1; ids must differ",
+            id="duplicate-id",
         ),
-        (
+        pytest.param(
             lambda d: d["trials"][1].update(trial="51"),
             "m.json: trial 2 (51): trial 51 is mapped twice (also trial 1)",
+            id="trial-mapped-twice",
         ),
-        (
+        pytest.param(
             lambda d: d["trials"][2].update(speed=9),
             "m.json: trial 3 (53): unknown key(s) ['speed']; allowed are",
+            id="unknown-trial-key",
         ),
-        (lambda d: d["trials"][2].pop("id"), "m.json: trial 3 (53): missing key 'id'"),
-        (
+        pytest.param(
+            lambda d: d["trials"][2].pop("id"),
+            "m.json: trial 3 (53): missing key 'id'",
+            id="trial-without-id",
+        ),
+        pytest.param(
             lambda d: d["trials"][2].update(id="../x"),
             "m.json: trial 3 (53): 'id' must be letters, digits and _ + - .",
+            id="unusable-id",
         ),
-        (
+        pytest.param(
             lambda d: d["trials"][2]["protocol"].update(stim_on_s=1),
             "m.json: trial 3 (53): 'protocol' must not hold ['stim_on_s']",
+            id="protocol-with-importer-key",
         ),
-        (
+        pytest.param(
             lambda d: d.update(length_offset_mm="100.8"),
             "m.json: 'length_offset_mm' must be a finite number (mm), got '100.8'",
+            id="offset-not-a-number",
         ),
-        (
+        pytest.param(
             lambda d: d.update(stimulation={"on_s": 1.0}),
             "m.json: 'stimulation': give both 'on_s' and 'off_s' (s)",
+            id="stimulation-without-off",
         ),
-        (
+        pytest.param(
             lambda d: d.update(stimulation={"infer_from": ["hl99"]}),
             "m.json: 'stimulation' 'infer_from' names ['hl99'], not trials of the mapping",
+            id="infer-from-unknown-trial",
         ),
-        (
+        pytest.param(
             lambda d: d.update(subjects={"cat1": {"F_max": 30}}),
             "m.json: subject 'cat1': unknown element constant(s) ['F_max']",
+            id="unknown-subject-constant",
         ),
-        (lambda d: d.update(trials=[]), "m.json: 'trials' must be a non-empty list"),
+        pytest.param(
+            lambda d: d.update(trials=[]),
+            "m.json: 'trials' must be a non-empty list",
+            id="no-trials",
+        ),
     ],
 )
 def test_bad_mappings(edit, expected):
@@ -715,12 +744,23 @@ def test_cli_without_a_mapping_gives_the_same_dataset(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("extra", "expected"),
     [
-        (["--mapping", "nowhere.json"], "nowhere.json: cannot read mapping file"),
-        (["--muscle", "x"], "the command line: missing key(s) ['provenance', 'length_offset_mm'"),
-        (["--trial", ":hl1"], "--trial ':hl1': give LABEL:ID[:ROLE[:KEY=VALUE,...]]"),
-        (
+        pytest.param(
+            ["--mapping", "nowhere.json"], "nowhere.json: cannot read mapping file", id="no-mapping"
+        ),
+        pytest.param(
+            ["--muscle", "x"],
+            "the command line: missing key(s) ['provenance', 'length_offset_mm'",
+            id="options-incomplete",
+        ),
+        pytest.param(
+            ["--trial", ":hl1"],
+            "--trial ':hl1': give LABEL:ID[:ROLE[:KEY=VALUE,...]]",
+            id="bad-trial",
+        ),
+        pytest.param(
             ["--mapping", str(MAPPINGS / "figure7b.json"), "--stim-on", "1"],
             "'stimulation': give both 'on_s' and 'off_s' (s)",
+            id="stim-on-alone",
         ),
     ],
 )
