@@ -1095,9 +1095,7 @@ def _infer(
     for p in chosen:
         tid = str(p.mapping.id)
         try:
-            found[tid] = infer_stimulation(
-                t[: p.n], p.force, where=f"{table.path.name}: trial {tid}"
-            )
+            found[tid] = infer_stimulation(t[: p.n], p.force, where=f"{where}: trial {tid}")
         except DataImportError as exc:
             failures.append(exc)
             report.add("warning", f"{exc}; not used to infer the stimulation", tid)
