@@ -1029,9 +1029,9 @@ def _prepare(tm: TrialMapping, wide: WideTrial, table: WideTable, report: Import
     if n < len(table.time):
         later = {}
         for name, values in ((wide.force_column, force), (wide.length_column, length)):
-            filled = np.flatnonzero(~np.isnan(values))
-            if filled.size and filled[-1] > last:
-                later[name] = int(rows[filled[-1]])
+            held = np.flatnonzero(~np.isnan(values))
+            if held.size and held[-1] > last:
+                later[name] = int(rows[held[-1]])
         more = "".join(f"; {name!r} holds values to row {r}" for name, r in later.items())
         report.add(
             "note",
