@@ -436,10 +436,13 @@ def read_wide_csv(
                 "column without a name in row 1"
             )
         assert time_col is not None
-        if time_col.index >= len(cells) or not cells[time_col.index].strip():
+        stamp = cells[time_col.index] if time_col.index < len(cells) else ""
+        if math.isnan(_number(stamp, where, row, time_col)):
             untimed.append(row)
             untimed_columns.update(
-                c.index for c in columns if c.index < len(cells) and cells[c.index].strip()
+                c.index
+                for c in columns
+                if c is not time_col and c.index < len(cells) and cells[c.index].strip()
             )
             continue
         for col in columns:

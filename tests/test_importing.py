@@ -402,7 +402,7 @@ def test_rounded_time_stamps_are_put_on_the_grid(tmp_path, mapping_7b):
 def test_rows_without_time_stamps_in_the_middle(tmp_path, mapping_7b):
     lines = _lines()
     lines.insert(300, ",1.5,2.5,,,,,,,,,,")
-    lines.insert(301, ",1.5,2.5,,,,,,,,,,")
+    lines.insert(301, "NaN,1.5,2.5,,,,,,,,,,")
     dataset, report = import_wide(_write(tmp_path, lines), mapping_7b)
     assert len(dataset.trials[0].force) == 1350
     assert report.lines()[0] == (
