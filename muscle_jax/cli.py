@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
 from fitting.loss import make_batches, predict
 from fitting.optimize import FitResult, fit
@@ -44,7 +45,7 @@ from muscle_jax.importing import (
     write_import,
 )
 from muscle_jax.io import write_sweep_csv, write_trace_csv
-from muscle_jax.models import MODELS
+from muscle_jax.models import MODELS, Params
 from muscle_jax.params import DEFAULT_SETS, load_params, params_document
 from muscle_jax.plotting import plot_fit, plot_sweep, plot_trace, save_figure
 from muscle_jax.protocols import Ramp
@@ -60,6 +61,7 @@ RESULT_FILES = {
     "simulate": ("trace.csv", "trace.png"),
     "sweep": ("sweep.csv", "sweep.png"),
     "fit": ("fit.json", "params.json", "fit.png"),
+    "predict": ("predict.json", "predict.png"),
     "reproduce": ("report.md", *FIGURES),
 }
 #: The constants ``muscle-jax fit`` frees when ``--free`` is not given.
@@ -225,6 +227,35 @@ def build_parser() -> argparse.ArgumentParser:
         "output folder, written after every step) to the result it would have reached",
     )
     fit_cmd.add_argument("--json", action="store_true", help="print fit.json on stdout too")
+
+    predict_cmd = commands.add_parser(
+        "predict",
+        allow_abbrev=False,
+        help="a dataset's force under given constants, without fitting: predict.json, predict.png",
+        description="Simulate every trial of a dataset with the given constants (e.g. the "
+        "params.json of a fit on other trials) and compare with the measured force: RMSE per "
+        "trial (predict.json) and measured against predicted traces (predict.png).",
+    )
+    _add_model_and_params(predict_cmd, "the constants")
+    predict_cmd.add_argument(
+        "--data",
+        type=Path,
+        metavar="DIR",
+        help="dataset folder (docs/datasets.md; default: the built-in synthetic rat GM set)",
+    )
+    predict_cmd.add_argument(
+        "--trials",
+        metavar="IDS",
+        help="comma-separated trial ids or roles (default: every trial of the dataset)",
+    )
+    predict_cmd.add_argument(
+        "--dt", type=float, default=DEFAULT_DT, metavar="S", help="time step (s)"
+    )
+    predict_cmd.add_argument(
+        "--out", type=Path, metavar="DIR", help="output folder (out/predict-<model>)"
+    )
+    predict_cmd.add_argument("--force", action="store_true", help="overwrite earlier results")
+    predict_cmd.add_argument("--json", action="store_true", help="print predict.json on stdout too")
 
     reproduce = commands.add_parser(
         "reproduce",
@@ -489,16 +520,69 @@ def fit_document(result: FitResult, *, data: str, command: str, extra: dict) -> 
 def _fitted_traces(model: str, result: FitResult, dataset: Dataset, dt: float):
     """Time, measured and fitted force of each trial the fit used."""
     used = [t for t in dataset.trials if t.id in result.per_trial_rmse_N]
-    data = dataclasses.replace(dataset, trials=tuple(used))
+    return _traces(model, result.params, dataclasses.replace(dataset, trials=tuple(used)), dt)
+
+
+def _traces(model: str, params: Params, data: Dataset, dt: float):
+    """Trial ids, and time (s), measured and simulated force (N) of each trial, by id."""
+    used = list(data.trials)
     time, measured, fitted = {}, {}, {}
-    for b in make_batches(data, result.params):
-        force = jax.device_get(predict(model, result.params, b, {}, dt=dt))
+    for b in make_batches(data, params):
+        force = jax.device_get(predict(model, params, b, {}, dt=dt))
         for i, trial_id in enumerate(b.ids):
             n = int(b.mask[i].sum())
             time[trial_id] = b.protocols.time[i][:n]
             measured[trial_id] = b.force[i][:n]
             fitted[trial_id] = force[i][:n]
     return [t.id for t in used], time, measured, fitted
+
+
+def _run_predict(args: argparse.Namespace) -> int:
+    data_dir = args.data if args.data is not None else REFERENCE_DATA
+    dataset = load_dataset(data_dir)
+    trials = [n.strip() for n in (args.trials or "").split(",") if n.strip()]
+    if trials:
+        dataset = select_trials(dataset, trials)
+    params_name = args.params if args.params is not None else DEFAULT_SETS[args.model]
+    params = load_params(args.params, model=args.model)
+    out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
+    _check_out(out, RESULT_FILES["predict"], args.force)
+    ids, time, measured, simulated = _traces(args.model, params, dataset, args.dt)
+    per_trial = {i: float(np.sqrt(np.mean((simulated[i] - measured[i]) ** 2))) for i in ids}
+    err = np.concatenate([simulated[i] - measured[i] for i in ids])
+    rmse = float(np.sqrt(np.mean(err**2)))
+    doc = _finite_tree(
+        {
+            "model": args.model,
+            "params": str(params_name),
+            "data": str(data_dir),
+            "trials": ids,
+            "rmse_N": rmse,
+            "per_trial_rmse_N": per_trial,
+            "n_samples": int(err.size),
+            "dt_s": args.dt,
+            "command": " ".join([PROG, *args.argv]),
+        }
+    )
+    title = f"{args.model.upper()} prediction of {Path(data_dir).name}: RMSE {rmse:.4f} N"
+    files = _write_outputs(
+        out,
+        {
+            "predict.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),
+            "predict.png": lambda path: save_figure(
+                plot_fit(ids, time, measured, simulated, title=title, label="predicted"), path
+            ),
+        },
+    )
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"{args.model.upper()} with {params_name} on {data_dir} ({err.size} samples):")
+        for i in ids:
+            print(f"  {i:>12}  RMSE {per_trial[i]:.4f} N")
+        print(f"  all          RMSE {rmse:.4f} N")
+        print("wrote " + ", ".join(str(f) for f in files))
+    return 0
 
 
 def _run_fit(args: argparse.Namespace) -> int:
@@ -736,6 +820,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "simulate": _run_simulate,
         "sweep": _run_sweep,
         "fit": _run_fit,
+        "predict": _run_predict,
         "reproduce": _run_reproduce,
         "import": _run_import,
     }[args.command]

@@ -110,8 +110,9 @@ def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     return Path(path)
 
 
-def plot_fit(ids, time, measured, fitted, *, title: str) -> Figure:
-    """Measured and fitted force of every trial, one panel each, with the residual below it.
+def plot_fit(ids, time, measured, fitted, *, title: str, label: str = "fitted") -> Figure:
+    """Measured and fitted (or predicted: ``label``) force of every trial, one panel each, with
+    the residual below it.
 
     ``time``, ``measured`` and ``fitted`` map each trial id to its samples (s, N, N).
     """
@@ -130,7 +131,7 @@ def plot_fit(ids, time, measured, fitted, *, title: str) -> Figure:
         f_meas = np.asarray(measured[trial_id])
         f_fit = np.asarray(fitted[trial_id])
         ax.plot(t, f_meas, color="0.5", linewidth=0.8, label="measured")
-        ax.plot(t, f_fit, color="C3", linewidth=1.0, label="fitted")
+        ax.plot(t, f_fit, color="C3", linewidth=1.0, label=label)
         ax.set_title(trial_id, fontsize="small")
         ax.tick_params(labelbottom=False, labelsize="x-small")
         ax_res.plot(t, f_fit - f_meas, color="C0", linewidth=0.6)

@@ -134,3 +134,23 @@ def test_reference_set_fit_covers_the_generating_values(default_params):
         assert 0 < se < 0.01 * abs(getattr(true.history, name))
         assert abs(result.values[name] - getattr(true.history, name)) < 3 * se
     assert result.uncertainty.residual_sd == pytest.approx(0.02, rel=0.05)
+
+
+def test_predict_compares_given_constants_with_the_data(small_dataset, tmp_path, default_params):
+    """``muscle-jax predict``: the RMSE per trial of the generating constants is the noise, and
+    equals the RMSE of a direct simulation of each trial."""
+    out = tmp_path / "predict"
+    argv = ["predict", "--model", "mh", "--data", str(small_dataset), "--out", str(out)]
+    status, stdout, _ = run([*argv, "--json"])
+    assert status == 0
+    doc = json.loads(stdout)
+    assert doc == json.loads((out / "predict.json").read_text())
+    assert sorted(p.name for p in out.iterdir()) == ["predict.json", "predict.png"]
+    data = load_dataset(small_dataset)
+    for trial in data.trials:
+        trace = mj.simulate("mh", default_params["mh"], trial.protocol)
+        direct = np.sqrt(np.mean((np.asarray(trace.F) - trial.force) ** 2))
+        assert doc["per_trial_rmse_N"][trial.id] == pytest.approx(direct, rel=1e-9)
+    assert doc["rmse_N"] == pytest.approx(0.02, rel=0.2)
+    status, _, stderr = run([*argv, "--trials", "nope"])
+    assert status == 2 and "no trial has the id or role" in stderr
