@@ -10,13 +10,21 @@ normalised velocity ``v_hat = v_ce / l_oce`` (1/s).
 Every piecewise law below goes through a double ``where``: the argument of the branch that is not
 taken is replaced by a harmless value, so that neither the value nor the gradient of the untaken
 branch can be NaN or inf (``jnp.where`` differentiates both branches).
+
+The laws are evaluated in every Newton iteration of every CE step, with their derivative in ``dl``
+(docs/numerics.md, "Speed"): power laws go through :func:`power` (one ``log`` and one ``exp``, the
+derivative reusing them), the force–velocity curve divides once (:func:`reciprocal`), and the
+clipped laws select with ``where`` (at a kink the derivative is that of the side whose value is
+taken; JAX's ``maximum`` would split it in half, at the cost of a division).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 #: Knee of the eccentric branch, as a fraction of the way from 1 to the asymptote ``c_ec``.
 #: Past the knee the hyperbola is continued linearly with its slope there, so that the curve keeps
@@ -79,22 +87,80 @@ class Muscle(NamedTuple):
     Q_min: float
 
 
-def see_force(m: Muscle, l_see):
+#: The SEE exponent ``u`` for which :func:`see_force` has a multiplication-only path
+#: (``square=True``): the usual quadratic tendon, and the default of every parameter set.
+SQUARE_EXPONENT = 2.0
+
+
+def power(x, u):
+    """``x**u`` for ``x > 0``, as ``exp(u log x)``.
+
+    One ``log`` and one ``exp``; JAX's derivative reuses both, ``d/dx = x**u u / x`` and
+    ``d/du = x**u log x``. XLA's CPU ``pow`` with an exponent only known at run time costs about
+    twice as much (docs/numerics.md, "Speed"); the two differ by a few units in the last place.
+    """
+    return jnp.exp(u * jnp.log(x))
+
+
+@jax.custom_jvp
+def square_power(x, u):
+    """``x**u`` for ``x > 0`` where the caller guarantees ``u == 2``: ``x * x``.
+
+    The derivative is that of :func:`power` in both arguments, ``d/dx = 2 x`` and
+    ``d/du = x**2 log x``, so that gradients with respect to ``u`` are the general path's; the
+    ``log`` is only evaluated where a derivative with respect to ``u`` is asked for.
+    """
+    return x * x
+
+
+def _square_power_jvp(primals, tangents):
+    x, _ = primals
+    dx, du = tangents
+    p = x * x
+    dp = jnp.zeros_like(p)
+    if not isinstance(dx, SymbolicZero):
+        dp = dp + 2.0 * x * dx
+    if not isinstance(du, SymbolicZero):
+        dp = dp + p * jnp.log(x) * du
+    return p, dp
+
+
+square_power.defjvp(_square_power_jvp, symbolic_zeros=True)
+
+
+@jax.custom_jvp
+def reciprocal(b):
+    """``1 / b``, whose derivative ``-db / b**2`` reuses the value (one division in all; JAX's own
+    rule for ``a / b`` divides again)."""
+    return 1.0 / b
+
+
+@reciprocal.defjvp
+def _reciprocal_jvp(primals, tangents):
+    (b,), (db,) = primals, tangents
+    inv = 1.0 / b
+    return inv, -(inv * inv) * db
+
+
+def see_force(m: Muscle, l_see, *, square: bool = False):
     """SEE force, Eq 1: ``F_see = s (l_see - l_osee)**u`` for ``l_see > l_osee``, else 0 (N).
 
     The double ``where`` keeps ``d/du`` (``x**u log x``) finite at and below slack length.
+    ``square=True`` takes ``u`` to be :data:`SQUARE_EXPONENT` (:func:`square_power`; the caller
+    checks that it is, see :func:`muscle_jax.models.base.implicit_step`).
     """
     x = l_see - m.l_osee
     taut = x > 0
     x_safe = jnp.where(taut, x, 1.0)
-    return jnp.where(taut, m.see_s * x_safe**m.see_u, 0.0)
+    stretch = square_power(x_safe, m.see_u) if square else power(x_safe, m.see_u)
+    return jnp.where(taut, m.see_s * stretch, 0.0)
 
 
 def see_length(m: Muscle, force):
     """Inverse of Eq 1: the SEE length that carries ``force`` (mm); slack length at zero force."""
     loaded = force > 0
     f_safe = jnp.where(loaded, force, 1.0)
-    return m.l_osee + jnp.where(loaded, (f_safe / m.see_s) ** (1.0 / m.see_u), 0.0)
+    return m.l_osee + jnp.where(loaded, power(f_safe / m.see_s, 1.0 / m.see_u), 0.0)
 
 
 def pee_force(m: Muscle, l_m):
@@ -104,13 +170,13 @@ def pee_force(m: Muscle, l_m):
     """
     positive = l_m > 0
     l_safe = jnp.where(positive, l_m, 1.0)
-    power = jnp.where(positive, m.pee_p2 * l_safe**m.pee_w, 0.0)
-    return jnp.maximum(m.pee_p * jnp.exp(m.pee_r * l_m) + power, 0.0)
+    law = jnp.where(positive, m.pee_p2 * power(l_safe, m.pee_w), 0.0)
+    return jnp.maximum(m.pee_p * jnp.exp(m.pee_r * l_m) + law, 0.0)
 
 
 def relative_length(m: Muscle, l_ce):
     """CE length relative to optimum, ``x = (l_ce - l_oce) / l_oce`` (dimensionless)."""
-    return (l_ce - m.l_oce) / m.l_oce
+    return (l_ce - m.l_oce) * (1.0 / m.l_oce)
 
 
 def length_force(m: Muscle, l_ce):
@@ -120,7 +186,7 @@ def length_force(m: Muscle, l_ce):
     """
     x = relative_length(m, l_ce)
     poly = m.fi_c0 + x * (m.fi_c1 + x * (m.fi_c2 + x * (m.fi_c3 + x * m.fi_c4)))
-    return jnp.maximum(poly, 0.0)
+    return jnp.where(poly > 0, poly, 0.0)
 
 
 def force_velocity(m: Muscle, v_hat):
@@ -135,22 +201,28 @@ def force_velocity(m: Muscle, v_hat):
 
     The concentric hyperbola has its pole at ``u = k v_max > 0`` and the eccentric one at
     ``u = -b_ec < 0``: each branch is evaluated on its own half-line only, so neither pole is ever
-    reached, in the value or in the gradient.
+    reached, in the value or in the gradient. The branch's constants and argument ``u_j`` are
+    selected before the one division ``a_j / (b_j + u_j)``. At ``u = 0`` exactly (a CE at rest)
+    the derivative is half the concentric one, as JAX's rule for ``jnp.minimum(u, 0)`` splits a
+    tie: the first Newton step of a step out of rest starts there (docs/numerics.md, "Speed").
     """
     u = v_hat - m.v_tau
     k, vmax = m.fv_k, m.fv_vmax
-    u_co = jnp.minimum(u, 0.0)
     a_co, b_co, c_co = -(1.0 + k) * k * vmax, -k * vmax, -k
-    f_co = a_co / (b_co + u_co) + c_co
 
     c_ec, b_ec = m.fv_c_ec, m.fv_b_ec
     a_ec = (1.0 - c_ec) * b_ec
     u_knee = b_ec * ECCENTRIC_KNEE / (1.0 - ECCENTRIC_KNEE)
-    u_ec = jnp.clip(u, 0.0, u_knee)
-    f_ec = a_ec / (b_ec + u_ec) + c_ec
     slope_knee = -a_ec / (b_ec + u_knee) ** 2
-    f_ec = f_ec + slope_knee * jnp.maximum(u - u_knee, 0.0)
-    return jnp.where(u > 0, f_ec, f_co)
+
+    eccentric = u > 0
+    beyond_knee = u > u_knee
+    u_j = jnp.where(beyond_knee, u_knee, jnp.where(u == 0, 0.5 * u, u))
+    a = jnp.where(eccentric, a_ec, a_co)
+    b = jnp.where(eccentric, b_ec, b_co)
+    c = jnp.where(eccentric, c_ec, c_co)
+    linear = jnp.where(beyond_knee, slope_knee * (u - u_knee), 0.0)
+    return a * reciprocal(b + u_j) + c + linear
 
 
 def optimum_mtc_length(m: Muscle):

@@ -19,6 +19,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.custom_batching import custom_vmap
 
 #: Smallest slope accepted in a Newton or tangent division; below it the step bisects.
 _TINY_SLOPE = 1e-12
@@ -31,6 +32,22 @@ def safe_divide(numerator, denominator):
     """
     sign = jnp.where(denominator < 0, -1.0, 1.0)
     return numerator / (sign * jnp.maximum(jnp.abs(denominator), _TINY_SLOPE))
+
+
+@custom_vmap
+def batch_all(predicate):
+    """``predicate`` (a boolean scalar) held by every member of the batch, as one unbatched value.
+
+    Outside ``vmap`` this is ``predicate`` itself; under ``vmap`` it is ``jnp.all`` over the batch
+    and stays unbatched, so that a ``lax.cond`` on it runs one branch for the whole batch (a
+    batched predicate would turn the ``cond`` into a ``select`` of both).
+    """
+    return predicate
+
+
+@batch_all.def_vmap
+def _batch_all_vmap(axis_size, in_batched, predicate):
+    return jnp.all(predicate), False
 
 
 def solve_increasing(residual, x0, lo, hi, iterations: int, tolerance):
@@ -55,25 +72,48 @@ def solve_increasing(residual, x0, lo, hi, iterations: int, tolerance):
 
 
 def _newton(f, iterations, x0, lo, hi, tolerance, consts):
-    def body(_, carry):
-        x, a, b = carry
+    """``iterations`` safeguarded Newton updates from ``x0``, each from the residual and slope at
+    the current iterate.
+
+    The loop carries the residual and slope of the current iterate, evaluated at the end of the
+    previous pass, packed as one complex number ``r + i dr``: XLA's CPU backend has no
+    multi-output fusion, so a residual and a slope carried (or consumed) as two arrays are each
+    computed by a kernel of their own, the second repeating the first's work, and the bracket
+    updates would repeat it again. Packed, one kernel per iteration evaluates both, and the update
+    reads them (docs/numerics.md, "Speed"). The iterates are those of evaluating and updating in
+    turn.
+    """
+
+    def evaluate(x):
         r, dr = jax.jvp(lambda y: f(y, *consts), (x,), (jnp.ones_like(x),))
+        return lax.complex(r, dr)
+
+    def update(x, a, b, rd):
+        r, dr = jnp.real(rd), jnp.imag(rd)
         done = jnp.abs(r) <= tolerance
         below = r < 0
         a = jnp.where(below & ~done, x, a)
         b = jnp.where(below | done, b, x)
-        x_newton = x - safe_divide(r, dr)
-        inside = (dr > 0) & (x_newton >= a) & (x_newton <= b)
+        # Where dr <= 0 the Newton point is not used (the step bisects).
+        x_newton = x - r / jnp.maximum(dr, _TINY_SLOPE)
+        x_clip = jnp.clip(x_newton, a, b)
         # A Newton step past an end of the bracket that is still the original bound goes to
         # that bound: the root may lie beyond it (a clipped step), and bisecting towards it
         # would only halve the distance each iteration.
-        to_bound = (dr > 0) & (((x_newton < a) & (a == lo)) | ((x_newton > b) & (b == hi)))
-        x_next = jnp.where(inside, x_newton, 0.5 * (a + b))
-        x_next = jnp.where(to_bound, jnp.clip(x_newton, a, b), x_next)
+        take = (dr > 0) & ((x_clip == x_newton) | (x_clip == lo) | (x_clip == hi))
+        x_next = jnp.where(take, x_clip, 0.5 * (a + b))
         return jnp.where(done, x, x_next), a, b
 
+    def body(_, carry):
+        x, a, b = update(*carry)
+        return x, a, b, evaluate(x)
+
     start = jnp.clip(lax.stop_gradient(x0), lo, hi)
-    x, _, _ = lax.fori_loop(0, iterations, body, (start, lo, hi))
+    if iterations < 1:
+        return start
+    carry = (start, lo, hi, evaluate(start))
+    carry = lax.fori_loop(0, iterations - 1, body, carry)
+    x, _, _ = update(*carry)
     return x
 
 

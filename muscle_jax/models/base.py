@@ -18,10 +18,11 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
+from jax import lax
 
 from muscle_jax.activation import activation_step, active_state
-from muscle_jax.elements import Muscle, pee_force, see_force, see_length
-from muscle_jax.numerics import solve_increasing
+from muscle_jax.elements import SQUARE_EXPONENT, Muscle, pee_force, see_force, see_length
+from muscle_jax.numerics import batch_all, solve_increasing
 
 #: Largest CE speed one step may take (``l_oce``/s): the bracket of the implicit step. Far above
 #: any physiological speed; reached only when the CE is pulled out of a relaxing muscle.
@@ -103,20 +104,33 @@ def initial_state(p: Params, l_m, active_force, history) -> State:
     return State(q=q, l_ce=l_ce, dl=jnp.zeros_like(l_ce), history=history)
 
 
+def square_see(m: Muscle):
+    """Whether the SEE exponent is :data:`~muscle_jax.elements.SQUARE_EXPONENT` for every
+    contraction of the batch: one unbatched boolean (:func:`muscle_jax.numerics.batch_all`)."""
+    return batch_all(lax.stop_gradient(m.see_u) == SQUARE_EXPONENT)
+
+
 def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force):
     """Steps 1 and 2 above: the new ``q``, ``Q`` and the solved CE length change ``dl`` (mm).
 
     ``ce_force(Q, dl)`` is the model's CE force (N) at the end of a step of length change ``dl``.
+    Where every contraction of the batch has a quadratic SEE (:func:`square_see`), the force
+    balance is solved with ``see_force(..., square=True)``: the same values and derivatives, with
+    no ``log`` or ``exp`` in the Newton iterations.
     """
     m = p.muscle
     q = activation_step(m, state.q, S, dt)
     Q = active_state(m, q)
-
-    def residual(dl):
-        return ce_force(Q, dl) - see_force(m, l_m - state.l_ce - dl)
-
     bound = V_BOUND * m.l_oce * dt
-    dl = solve_increasing(residual, state.dl, -bound, bound, iterations, force_tolerance(m, l_m))
+    tolerance = force_tolerance(m, l_m)
+
+    def solve(square: bool):
+        def residual(dl):
+            return ce_force(Q, dl) - see_force(m, l_m - state.l_ce - dl, square=square)
+
+        return solve_increasing(residual, state.dl, -bound, bound, iterations, tolerance)
+
+    dl = lax.cond(square_see(m), lambda: solve(True), lambda: solve(False))
     return q, Q, dl
 
 

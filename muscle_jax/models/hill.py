@@ -24,7 +24,8 @@ class HillConstants(NamedTuple):
 def hill_active_force(p: Params, Q, l_ce):
     """Isometric active CE force ``max(Q F_i, ACTIVE_FLOOR) F_o`` (N)."""
     m = p.muscle
-    return jnp.maximum(Q * length_force(m, l_ce), ACTIVE_FLOOR) * m.F_o
+    active = Q * length_force(m, l_ce)
+    return jnp.where(active > ACTIVE_FLOOR, active, ACTIVE_FLOOR) * m.F_o
 
 
 def init(p: Params, l_m) -> State:
