@@ -23,12 +23,14 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
 from muscle_jax.datasets import Dataset, subject_muscle
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Model, Params
 from muscle_jax.protocols import Protocol
+from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.sweep import sweep
 
@@ -159,33 +161,47 @@ def batch_params(params: Params, batch: TrialBatch, values: Mapping[str, jnp.nda
     return Params(muscle, history)
 
 
-def predict(model: Model | str, params: Params, batch: TrialBatch, values, *, dt=DEFAULT_DT):
-    """Simulated total force of every trial of a batch, N, ``(trials, samples)``."""
+def predict(
+    model: Model | str,
+    params: Params,
+    batch: TrialBatch,
+    values,
+    *,
+    dt=DEFAULT_DT,
+    mesh: Mesh | None = None,
+):
+    """Simulated total force of every trial of a batch, N, ``(trials, samples)``.
+
+    ``mesh``: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis; the trials are split across
+    its devices (:func:`muscle_jax.sweep`).
+    """
     p = batch_params(params, batch, values)
-    return sweep(model, p, batch.protocols, over="both", dt=dt).F
+    return sweep(model, p, batch.protocols, over="both", dt=dt, mesh=mesh).F
 
 
-def residuals(model, params, batches, values, *, dt=DEFAULT_DT):
+def residuals(model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None):
     """All weighted residuals ``sqrt(w) (F_sim - F_meas) / s`` as one vector (0 on padding)."""
     parts = []
     for b in batches:
-        err = (predict(model, params, b, values, dt=dt) - b.force) / b.scale[:, None]
+        err = (predict(model, params, b, values, dt=dt, mesh=mesh) - b.force) / b.scale[:, None]
         parts.append((jnp.sqrt(b.weights) * err).ravel())
     return jnp.concatenate(parts)
 
 
-def weighted_loss(model, params, batches, values, *, dt=DEFAULT_DT):
+def weighted_loss(model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None):
     """The weighted mean squared error over all batches (N², or normalised)."""
-    r = residuals(model, params, batches, values, dt=dt)
+    r = residuals(model, params, batches, values, dt=dt, mesh=mesh)
     total_weight = sum(jnp.sum(b.weights) for b in batches)
     return jnp.sum(r**2) / total_weight
 
 
-def force_errors(model, params, batches, values, *, dt=DEFAULT_DT) -> dict[str, np.ndarray]:
+def force_errors(
+    model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None
+) -> dict[str, np.ndarray]:
     """Simulated minus measured force of each trial over its real samples, N."""
     out = {}
     for b in batches:
-        err = np.asarray(predict(model, params, b, values, dt=dt) - b.force)
+        err = gather(predict(model, params, b, values, dt=dt, mesh=mesh) - b.force)
         mask = np.asarray(b.mask) > 0
         for i, trial_id in enumerate(b.ids):
             out[trial_id] = err[i][mask[i]]

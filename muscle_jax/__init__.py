@@ -39,6 +39,7 @@ from muscle_jax.protocols import (  # noqa: E402
     stack,
     stretch_shortening,
 )
+from muscle_jax.sharding import batch_mesh  # noqa: E402
 from muscle_jax.simulate import DEFAULT_DT, Trace, simulate  # noqa: E402
 from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep  # noqa: E402
 
@@ -58,6 +59,7 @@ __all__ = [
     "SweepRow",
     "Trace",
     "Trial",
+    "batch_mesh",
     "builtin_names",
     "import_wide",
     "isokinetic",

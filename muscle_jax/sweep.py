@@ -6,7 +6,7 @@ from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+from jax.sharding import Mesh
 
 from muscle_jax.errors import ProtocolError
 from muscle_jax.models import Model, Params
@@ -19,7 +19,15 @@ from muscle_jax.protocols import (
     isometric_reference,
     stack,
 )
-from muscle_jax.simulate import DEFAULT_DT, NEWTON_ITERATIONS, Trace, resolve_model, simulate
+from muscle_jax.sharding import check_mesh, gather, pad_batch, place
+from muscle_jax.simulate import (
+    DEFAULT_DT,
+    NEWTON_ITERATIONS,
+    REMAT_STEPS,
+    Trace,
+    resolve_model,
+    simulate,
+)
 
 
 def sweep(
@@ -31,12 +39,19 @@ def sweep(
     dt: float = DEFAULT_DT,
     iterations: int = NEWTON_ITERATIONS,
     dtype: Any = jnp.float64,
+    remat_steps: int = REMAT_STEPS,
+    mesh: Mesh | None = None,
 ) -> Trace:
     """Simulate a batch with ``jax.vmap``: every leaf of the batched argument(s) has a leading axis.
 
     Args:
       over: ``"protocols"`` (a stacked :class:`Protocol`, one parameter set), ``"params"`` (a
         parameter set whose leaves are arrays, one protocol) or ``"both"`` (zipped, equal batch).
+      remat_steps: CE steps per rematerialised chunk (:func:`muscle_jax.simulate`).
+      mesh: a :class:`jax.sharding.Mesh` with an axis named ``"batch"``
+        (:func:`muscle_jax.batch_mesh`): the batch is padded to a multiple of that axis's device
+        count, split across the devices, and the padding dropped from the result
+        (:mod:`muscle_jax.sharding`). Without one, the batch runs on the default device.
     """
     if over not in ("protocols", "params", "both"):
         raise ProtocolError(f"over must be 'protocols', 'params' or 'both', got {over!r}")
@@ -45,9 +60,24 @@ def sweep(
     axes = {"protocols": (None, 0), "params": (0, None), "both": (0, 0)}[over]
 
     def one(p, proto):
-        return simulate(model, p, proto, dt=dt, iterations=iterations, dtype=dtype)
+        return simulate(
+            model, p, proto, dt=dt, iterations=iterations, dtype=dtype, remat_steps=remat_steps
+        )
 
-    return jax.vmap(one, in_axes=axes)(params, protocols)
+    if mesh is None:
+        return jax.vmap(one, in_axes=axes)(params, protocols)
+    devices = check_mesh(mesh)
+    args = (params, protocols)
+    n = jax.tree_util.tree_leaves(args[axes.index(0)])[0].shape[0]
+    size = -(-n // devices) * devices
+    args = tuple(
+        place(pad_batch(a, n, size), mesh, batched=True)
+        if axis == 0
+        else place(a, mesh, batched=False)
+        for a, axis in zip(args, axes, strict=True)
+    )
+    traces = jax.vmap(one, in_axes=axes)(*args)
+    return traces if size == n else jax.tree_util.tree_map(lambda x: x[:n], traces)
 
 
 class SweepRow(NamedTuple):
@@ -85,17 +115,19 @@ def isokinetic_sweep(
     dt: float = DEFAULT_DT,
     iterations: int = NEWTON_ITERATIONS,
     dtype: Any = jnp.float64,
+    mesh: Mesh | None = None,
 ) -> IsokineticSweep:
     """Isokinetic ramps and their isometric references, simulated together in one compiled call.
 
-    Every protocol is padded to the longest recording so that they stack.
+    Every protocol is padded to the longest recording so that they stack. ``mesh``: as for
+    :func:`sweep`.
     """
     t_end = max(r.t_end for r in ramps)
     protocols = [isokinetic(r, l_m_mid=l_m_mid, muscle=params.muscle, t_end=t_end) for r in ramps]
     references = [isometric_reference(r, p) for r, p in zip(ramps, protocols, strict=True)]
     batch = stack(protocols + references)
-    traces = sweep(model, params, batch, dt=dt, iterations=iterations, dtype=dtype)
-    force = np.asarray(traces.F)
+    traces = sweep(model, params, batch, dt=dt, iterations=iterations, dtype=dtype, mesh=mesh)
+    force = gather(traces.F)
     sample_dt = protocols[0].sample_dt
     n = len(ramps)
     rows = []
