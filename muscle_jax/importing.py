@@ -90,7 +90,14 @@ _LENGTH_NAME = re.compile(r"^(?:length|l)[\s_]*(?P<label>[A-Za-z0-9]+)$", re.IGN
 _ID = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]*")
 
 _REQUIRED_KEYS = ("format", "muscle", "provenance", "length_offset_mm", "trials")
-_OPTIONAL_KEYS = ("temperature_C", "stimulation", "subjects", "ignore_columns", "synthetic")
+_OPTIONAL_KEYS = (
+    "temperature_C",
+    "stimulation",
+    "subjects",
+    "ignore_columns",
+    "synthetic",
+    "length_smoothing_s",
+)
 _TRIAL_KEYS = (
     "trial",
     "id",
@@ -631,6 +638,8 @@ class ImportMapping:
         from a parameter set, and a dataset that pins them would keep a fit from freeing them).
       ignore_columns: header names of columns to skip.
       synthetic: whether the data are simulated.
+      length_smoothing_s: width (s) of the centred moving average applied to every length
+        column (:func:`smooth_length`), or ``None`` to keep the recorded samples.
       source: what the mapping came from, for messages (a file name, or "the command line").
     """
 
@@ -645,6 +654,7 @@ class ImportMapping:
     subjects: dict[str, dict[str, float]] = field(default_factory=dict)
     ignore_columns: tuple[str, ...] = ()
     synthetic: bool = False
+    length_smoothing_s: float | None = None
     source: str = "a mapping"
 
 
@@ -802,6 +812,13 @@ def parse_mapping(doc: Any, where: str = "mapping") -> ImportMapping:
     if not isinstance(ignore, list) or not all(isinstance(c, str) for c in ignore):
         raise DataImportError(f"{where}: 'ignore_columns' must be a list of column names")
     subjects = _parse_subjects(doc.get("subjects", {}), where)
+    smoothing = doc.get("length_smoothing_s")
+    if smoothing is not None:
+        smoothing = _number_key(doc, "length_smoothing_s", where, "s")
+        if smoothing <= 0:
+            raise DataImportError(
+                f"{where}: 'length_smoothing_s' must be positive, got {smoothing}"
+            )
     on, off, infer_from = _parse_stimulation(doc.get("stimulation"), where)
     entries = doc["trials"]
     if not isinstance(entries, list) or not entries:
@@ -843,6 +860,7 @@ def parse_mapping(doc: Any, where: str = "mapping") -> ImportMapping:
         subjects=subjects,
         ignore_columns=tuple(ignore),
         synthetic=synthetic,
+        length_smoothing_s=smoothing,
         source=where,
     )
 
@@ -928,6 +946,7 @@ def mapping_document(
     temperature_C: float | None = None,
     provenance: str | None = None,
     length_offset_mm: float | None = None,
+    length_smoothing_s: float | None = None,
     trials: Sequence[dict[str, Any]] = (),
     stim_on_s: float | None = None,
     stim_off_s: float | None = None,
@@ -945,6 +964,7 @@ def mapping_document(
         ("temperature_C", temperature_C),
         ("provenance", provenance),
         ("length_offset_mm", length_offset_mm),
+        ("length_smoothing_s", length_smoothing_s),
     ):
         if value is not None:
             doc[key] = value
@@ -1265,6 +1285,23 @@ def _check_lengths(
             )
 
 
+def smooth_length(length: np.ndarray, width: int) -> np.ndarray:
+    """Centred moving average of ``width`` samples (odd), the ends held at their first and last
+    value: zero phase, so a ramp keeps its timing and slope, and constant stretches are returned
+    unchanged. For length columns whose sensor noise the model would otherwise take for motion
+    (each sample's jitter becomes a CE velocity, and through the force-velocity curve a force)."""
+    if width < 1 or width % 2 == 0:
+        raise ValueError(f"smoothing width must be an odd number of samples, got {width}")
+    padded = np.pad(np.asarray(length, dtype=float), width // 2, mode="edge")
+    return np.convolve(padded, np.full(width, 1.0 / width), mode="valid")
+
+
+def _smoothing_width(seconds: float, dt: float) -> int:
+    """The odd number of samples nearest to ``seconds`` at sample interval ``dt`` (at least 1)."""
+    n = max(1, round(seconds / dt))
+    return n if n % 2 else n + 1
+
+
 def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Dataset, ImportReport]:
     """Import the wide export at ``path`` as the mapping describes it.
 
@@ -1310,19 +1347,31 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
     if math.isfinite(on_s):
         _check_lengths(prepared, on, table, report)
     t = table.time
+    width = None
+    if mapping.length_smoothing_s is not None:
+        width = _smoothing_width(mapping.length_smoothing_s, float(np.median(np.diff(t))))
+        report.add(
+            "note",
+            f"{path.name}: length columns smoothed by a centred moving average of {width} "
+            f"samples ({mapping.length_smoothing_s:g} s), as the mapping's length_smoothing_s "
+            "says",
+        )
     trials = []
     for p in prepared:
         tm = p.mapping
         tid = str(tm.id)
         time = t[: p.n]
-        l_m = mapping.length_offset_mm + p.length_file
+        length = p.length_file
+        if width is not None and tm.length_mm is None:
+            length = smooth_length(length, width)
+        l_m = mapping.length_offset_mm + length
         bad = np.flatnonzero(~(l_m > 0))
         if bad.size:
             k = int(bad[0])
             raise DataImportError(
                 f"{where}: row {table.rows[k]}, column {p.wide.length_number} "
                 f"{p.wide.length_column!r}: MTC length {l_m[k]:g} mm (length_offset_mm "
-                f"{mapping.length_offset_mm:g} + {p.length_file[k]:g} mm) is not positive"
+                f"{mapping.length_offset_mm:g} + {length[k]:g} mm) is not positive"
             )
         stimulated = tm.is_stimulated
         stim = stimulation_gate(time, on_s, off_s) if stimulated else np.zeros(p.n)
@@ -1355,6 +1404,8 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
         info["length_offset_mm"] = mapping.length_offset_mm
         if tm.length_mm is not None:
             info["length_mm"] = tm.length_mm
+        elif width is not None:
+            info["length_smoothing_samples"] = width
         info["stimulated"] = stimulated
         if stimulated:
             info["stim_on_s"] = on_s

@@ -35,6 +35,7 @@ from muscle_jax.importing import (
     mapping_document,
     parse_mapping,
     read_wide_csv,
+    smooth_length,
     trial_option,
 )
 from muscle_jax.params import with_values
@@ -115,7 +116,12 @@ def test_lengths_are_the_offset_plus_the_files_columns(imported, name):
         if "length_mm" in trial.info:
             np.testing.assert_array_equal(trial.protocol.l_m, OFFSET_MM + trial.info["length_mm"])
         else:
-            np.testing.assert_allclose(trial.protocol.l_m, OFFSET_MM + recorded, rtol=0, atol=1e-9)
+            # The shipped mappings smooth the length over 0.1 s: 11 samples, centred, the ends
+            # held (summed here sample by sample, independently of the importer's convolution).
+            assert trial.info["length_smoothing_samples"] == 11
+            held = np.concatenate([np.full(5, recorded[0]), recorded, np.full(5, recorded[-1])])
+            smoothed = np.array([held[k : k + 11].sum() / 11 for k in range(len(recorded))])
+            np.testing.assert_allclose(trial.protocol.l_m, OFFSET_MM + smoothed, rtol=0, atol=1e-9)
         force = np.array([float(r[header.index(f"F{label} (N)")]) for r in rows[:1500]])
         np.testing.assert_array_equal(trial.force, force[: len(trial.force)])
 
@@ -540,6 +546,11 @@ def test_file_trial_missing_from_the_mapping_is_refused():
             id="offset-not-a-number",
         ),
         pytest.param(
+            lambda d: d.update(length_smoothing_s=-0.1),
+            "m.json: 'length_smoothing_s' must be positive, got -0.1",
+            id="negative-smoothing",
+        ),
+        pytest.param(
             lambda d: d.update(stimulation={"on_s": 1.0}),
             "m.json: 'stimulation': give both 'on_s' and 'off_s' (s)",
             id="stimulation-without-off",
@@ -732,7 +743,8 @@ def test_cli_without_a_mapping_gives_the_same_dataset(tmp_path, capsys):
         items = ",".join(f"{k}={json.dumps(v)}" for k, v in extra.items())
         trials += ["--trial", f"{entry['trial']}:{entry['id']}:{entry['role']}:{items}"]
     argv = ["import", str(HL / "Figure7B.csv"), "--muscle", "cat soleus", "--provenance", "HL"]
-    assert main([*argv, "--length-offset", "100.8", *trials, "--out", str(tmp_path / "a")]) == 0
+    argv += ["--length-offset", "100.8", "--length-smoothing", "0.1"]
+    assert main([*argv, *trials, "--out", str(tmp_path / "a")]) == 0
     capsys.readouterr()
     a = mj.load_dataset(tmp_path / "a")
     b, _ = import_wide(HL / "Figure7B.csv", load_mapping(MAPPINGS / "figure7b.json"))
@@ -928,3 +940,17 @@ def test_length_override_of_a_blank_length_column(tmp_path):
     np.testing.assert_array_equal(dataset.trials[2].protocol.l_m, 50.0)
     (note,) = report.for_trial("c")
     assert note.startswith("note: trial c: length column 'L3 (mm)' (blank before the stimulation)")
+
+
+def test_length_smoothing_keeps_ramps_and_constants_and_removes_jitter():
+    """``smooth_length``: a centred average leaves a constant and the inside of a linear ramp
+    exactly as they are, and cuts white noise by about the square root of its width."""
+    n, width = 400, 11
+    ramp = np.concatenate([np.zeros(100), np.linspace(0.0, 9.0, 200), np.full(100, 9.0)])
+    smoothed = smooth_length(ramp, width)
+    inside = np.r_[0:95, 106:294, 306:n]
+    np.testing.assert_allclose(smoothed[inside], ramp[inside], rtol=0, atol=1e-12)
+    noise = np.random.default_rng(0).normal(0.0, 0.04, 20000)
+    assert np.std(smooth_length(noise, width)) == pytest.approx(0.04 / np.sqrt(width), rel=0.05)
+    with pytest.raises(ValueError, match="odd"):
+        smooth_length(ramp, 10)
