@@ -10,6 +10,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from muscle_jax.compilation_cache import enable_compilation_cache  # noqa: E402
 from muscle_jax.datasets import (  # noqa: E402
     Dataset,
     Trial,
@@ -61,6 +62,7 @@ __all__ = [
     "Trial",
     "batch_mesh",
     "builtin_names",
+    "enable_compilation_cache",
     "import_wide",
     "isokinetic",
     "isokinetic_sweep",

@@ -32,6 +32,12 @@ import numpy as np
 from fitting.loss import make_batches, predict
 from fitting.optimize import FitResult, fit
 from fitting.recipes import PAPER_RECIPES, run_recipe
+from muscle_jax.compilation_cache import (
+    CACHE_DIR_ENV,
+    NO_CACHE_ENV,
+    cache_disabled,
+    enable_compilation_cache,
+)
 from muscle_jax.datasets import Dataset, load_dataset, select_trials
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.files import atomic_open, write_text_atomic
@@ -321,6 +327,13 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder")
     imp.add_argument("--force", action="store_true", help="replace an existing output folder")
     imp.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    for command in commands.choices.values():
+        command.add_argument(
+            "--no-cache",
+            action="store_true",
+            help="compile afresh, without the persistent compilation cache (default folder "
+            f"${CACHE_DIR_ENV} or ~/.cache/muscle-jax/jax; {NO_CACHE_ENV}=1 turns it off too)",
+        )
     return parser
 
 
@@ -816,6 +829,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:
         return 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 2
     args.argv = argv
+    if not (args.no_cache or cache_disabled()):
+        try:
+            enable_compilation_cache()
+        except OSError as exc:
+            print(f"{PROG}: warning: no compilation cache: {exc}", file=sys.stderr)
     run = {
         "simulate": _run_simulate,
         "sweep": _run_sweep,
