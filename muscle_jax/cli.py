@@ -311,6 +311,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--length-offset", type=float, metavar="MM", help="MTC length at the file's 0 mm (mm)"
     )
     imp.add_argument(
+        "--length-smoothing",
+        type=float,
+        metavar="S",
+        help="centred moving average of the length columns over S seconds (sensor noise)",
+    )
+    imp.add_argument(
         "--trial",
         action="append",
         default=[],
@@ -766,7 +772,13 @@ def _run_import(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: exists and is not empty; use --force to replace it")
     base = read_mapping_document(args.mapping) if args.mapping is not None else None
     where = str(args.mapping) if args.mapping is not None else "the command line"
-    given = (args.muscle, args.temperature, args.provenance, args.length_offset)
+    given = (
+        args.muscle,
+        args.temperature,
+        args.provenance,
+        args.length_offset,
+        args.length_smoothing,
+    )
     if args.mapping is not None and (
         args.trial or any(v is not None for v in (*given, args.stim_on, args.stim_off))
     ):
@@ -777,6 +789,7 @@ def _run_import(args: argparse.Namespace) -> int:
         temperature_C=args.temperature,
         provenance=args.provenance,
         length_offset_mm=args.length_offset,
+        length_smoothing_s=args.length_smoothing,
         trials=[trial_option(text) for text in args.trial],
         stim_on_s=args.stim_on,
         stim_off_s=args.stim_off,
