@@ -50,6 +50,18 @@ def _batch_all_vmap(axis_size, in_batched, predicate):
     return jnp.all(predicate), False
 
 
+@custom_vmap
+def batch_any(predicate):
+    """``predicate`` (a boolean scalar) held by some member of the batch, as one unbatched value
+    (the counterpart of :func:`batch_all`)."""
+    return predicate
+
+
+@batch_any.def_vmap
+def _batch_any_vmap(axis_size, in_batched, predicate):
+    return jnp.any(predicate), False
+
+
 def solve_increasing(residual, x0, lo, hi, iterations: int, tolerance):
     """Root of an increasing scalar ``residual`` in ``[lo, hi]``, differentiated implicitly.
 
@@ -104,16 +116,21 @@ def _newton(f, iterations, x0, lo, hi, tolerance, consts):
         x_next = jnp.where(take, x_clip, 0.5 * (a + b))
         return jnp.where(done, x, x_next), a, b
 
-    def body(_, carry):
-        x, a, b = update(*carry)
-        return x, a, b, evaluate(x)
+    def unfinished(carry):
+        k, _, _, _, rd = carry
+        return (k < iterations - 1) & batch_any(jnp.abs(jnp.real(rd)) > tolerance)
+
+    def body(carry):
+        k, x, a, b, rd = carry
+        x, a, b = update(x, a, b, rd)
+        return k + 1, x, a, b, evaluate(x)
 
     start = jnp.clip(lax.stop_gradient(x0), lo, hi)
     if iterations < 1:
         return start
-    carry = (start, lo, hi, evaluate(start))
-    carry = lax.fori_loop(0, iterations - 1, body, carry)
-    x, _, _ = update(*carry)
+    carry = lax.while_loop(unfinished, body, (0, start, lo, hi, evaluate(start)))
+    _, x, a, b, rd = carry
+    x, _, _ = update(x, a, b, rd)
     return x
 
 

@@ -89,6 +89,39 @@ def ed_induce(c: EDConstants, h: EDHistory, Q, dl_hat, dt) -> EDHistory:
     )
 
 
+class EDHeld(NamedTuple):
+    """The parts of Eq 8 that stay fixed over one step (``F_o`` per ``l_oce``):
+    ``held = A exp(a dt) X_a + B exp(b dt) X_b + C exp(c dt) X_c + D X_D``, the filters decayed
+    and weighted, and ``gain = A w_a + B w_b + C w_c + D`` with ``w_k`` the :func:`step_weight`,
+    the weight of this step's induction."""
+
+    held: jnp.ndarray
+    gain: jnp.ndarray
+
+
+def ed_held(c: EDConstants, h: EDHistory, dt) -> EDHeld:
+    """:class:`EDHeld` of a step of ``dt`` seconds from the filter state ``h``."""
+    held = (
+        c.A * jnp.exp(c.a * dt) * h.X_a
+        + c.B * jnp.exp(c.b * dt) * h.X_b
+        + c.C * jnp.exp(c.c * dt) * h.X_c
+        + c.D * h.X_D
+    )
+    gain = c.A * step_weight(c.a, dt) + c.B * step_weight(c.b, dt) + c.C * step_weight(c.c, dt)
+    return EDHeld(held=held, gain=gain + c.D)
+
+
+def ed_step_force(c: EDConstants, held: EDHeld, Q, dl_hat):
+    """``dF_ed`` (``F_o``) at the end of a step of normalised length change ``dl_hat``:
+    :func:`ed_force` of :func:`ed_induce`'s filters, without forming them,
+    ``Q (held + gain Q xi_j dl_hat)``.
+
+    The force balance evaluates this in every Newton iteration; what does not depend on the step's
+    length change is in ``held`` (:func:`ed_held`), computed once per step.
+    """
+    return Q * (held.held + held.gain * (Q * ed_gain(c, dl_hat) * dl_hat))
+
+
 def ed_force(c: EDConstants, h: EDHistory, Q):
     """History force of Eq 8, ``dF_ed = Q (A X_a + B X_b + C X_c + D X_D)``, in units of ``F_o``."""
     return Q * (c.A * h.X_a + c.B * h.X_b + c.C * h.X_c + c.D * h.X_D)

@@ -120,8 +120,10 @@ def mh_induce(c: MHConstants, h: MHHistory, Q, dl_hat, v_hat, v_tau, dt, v_ef) -
       v_ef: the velocity at which this step's effect weighting is evaluated (kept in the state).
     """
     eccentric = v_hat > v_tau
-    induced_ec = jnp.where(eccentric, Q * gamma(c.g_ec_in, v_hat) * dl_hat, 0.0)
-    induced_co = jnp.where(eccentric, 0.0, Q * gamma(c.g_co_in, v_hat) * dl_hat)
+    # One exp, of the process this step belongs to (this runs in every Newton iteration).
+    induced = Q * gamma(jnp.where(eccentric, c.g_ec_in, c.g_co_in), v_hat) * dl_hat
+    induced_ec = jnp.where(eccentric, induced, 0.0)
+    induced_co = jnp.where(eccentric, 0.0, induced)
     return MHHistory(
         R_ec=(h.R_ec + (1.0 - c.p_ec) * induced_ec) * jnp.exp(c.T_ec * dt),
         R_co=(h.R_co + (1.0 - c.p_co) * induced_co) * jnp.exp(c.T_co * dt),
@@ -129,6 +131,50 @@ def mh_induce(c: MHConstants, h: MHHistory, Q, dl_hat, v_hat, v_tau, dt, v_ef) -
         P_co=h.P_co + c.p_co * induced_co,
         v_ef=v_ef,
     )
+
+
+class MHHeld(NamedTuple):
+    """The parts of Eq 5 that stay fixed over one step (``F_o`` per ``l_oce``, per process
+    ``j``): ``held_j = gamma_j_ef (R_j exp(T_j dt) + P_j)``, the old accumulators decayed and
+    weighted, and ``gain_j = gamma_j_ef ((1 - p_j) exp(T_j dt) + p_j)``, the weight of this step's
+    induction."""
+
+    held_ec: jnp.ndarray
+    held_co: jnp.ndarray
+    gain_ec: jnp.ndarray
+    gain_co: jnp.ndarray
+
+
+def mh_held(c: MHConstants, h: MHHistory, v_ef, v_tau, dt) -> MHHeld:
+    """:class:`MHHeld` of a step whose effect weighting is evaluated at ``v_ef`` (``l_oce``/s)."""
+    weight_ec = gamma(c.g_ec_ef, v_ef)
+    weight_co = gamma(c.g_co_ef, jnp.minimum(v_ef, v_tau))
+    decay_ec, decay_co = jnp.exp(c.T_ec * dt), jnp.exp(c.T_co * dt)
+    return MHHeld(
+        held_ec=weight_ec * (h.R_ec * decay_ec + h.P_ec),
+        held_co=weight_co * (h.R_co * decay_co + h.P_co),
+        gain_ec=weight_ec * ((1.0 - c.p_ec) * decay_ec + c.p_ec),
+        gain_co=weight_co * ((1.0 - c.p_co) * decay_co + c.p_co),
+    )
+
+
+def mh_step_force(c: MHConstants, held: MHHeld, Q, dl_hat, v_hat, l_ce_hat, v_tau):
+    """``dFh`` (``F_o``) at the end of a step of length change ``dl_hat`` at velocity ``v_hat``:
+    :func:`mh_force` of :func:`mh_induce`'s accumulators, without forming them,
+    ``Q (H_ec (held_ec + gain_ec I_ec) + H_co (held_co + gain_co I_co))`` with ``I_j`` this step's
+    induction ``Q gamma_j_in(v_hat) dl_hat`` (zero for the other process).
+
+    The force balance evaluates this in every Newton iteration; what does not depend on the step's
+    length change is in ``held`` (:func:`mh_held`), computed once per step.
+    """
+    eccentric = v_hat > v_tau
+    induced = Q * gamma(jnp.where(eccentric, c.g_ec_in, c.g_co_in), v_hat) * dl_hat
+    x = l_ce_hat - c.x_offset
+    H_ec = c.f_ec * x + c.h_ec
+    H_co = c.f_co * x + c.h_co
+    ec = H_ec * (held.held_ec + jnp.where(eccentric, held.gain_ec * induced, 0.0))
+    co = H_co * (held.held_co + jnp.where(eccentric, 0.0, held.gain_co * induced))
+    return Q * (ec + co)
 
 
 def mh_force(c: MHConstants, h: MHHistory, Q, l_ce_hat, v_tau):

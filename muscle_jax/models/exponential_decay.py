@@ -12,8 +12,10 @@ from muscle_jax.elements import length_force
 from muscle_jax.history.exponential_decay import (
     EDConstants,
     ed_force,
+    ed_held,
     ed_history_init,
     ed_induce,
+    ed_step_force,
 )
 from muscle_jax.models.base import Model, Params, State, implicit_step, initial_state
 
@@ -34,13 +36,15 @@ def init(p: Params, l_m) -> State:
 def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
     """One step of the ED model to MTC length ``l_m`` (mm) under stimulation ``S``."""
     m, c = p.muscle, p.history
+    per_l_oce = 1.0 / m.l_oce
+    held = ed_held(c, state.history, dt)
 
     def ce_force(Q, dl):
-        history = ed_induce(c, state.history, Q, dl / m.l_oce, dt)
-        return ed_active_force(p, Q, state.l_ce + dl) + m.F_o * ed_force(c, history, Q)
+        history = ed_step_force(c, held, Q, dl * per_l_oce)
+        return ed_active_force(p, Q, state.l_ce + dl) + m.F_o * history
 
     q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force)
-    history = ed_induce(c, state.history, Q, dl / m.l_oce, dt)
+    history = ed_induce(c, state.history, Q, dl * per_l_oce, dt)
     return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history)
 
 

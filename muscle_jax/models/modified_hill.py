@@ -11,8 +11,10 @@ from muscle_jax.elements import force_velocity
 from muscle_jax.history.modified_hill import (
     MHConstants,
     mh_force,
+    mh_held,
     mh_history_init,
     mh_induce,
+    mh_step_force,
 )
 from muscle_jax.models.base import Model, Params, State, implicit_step, initial_state
 from muscle_jax.models.hill import hill_active_force
@@ -28,22 +30,22 @@ def init(p: Params, l_m) -> State:
 def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
     """One step of the MH model to MTC length ``l_m`` (mm) under stimulation ``S``."""
     m, c = p.muscle, p.history
-
-    v_ef = state.dl / (dt * m.l_oce)
-
-    def advance(Q, dl):
-        v_hat = dl / (dt * m.l_oce)
-        history = mh_induce(c, state.history, Q, dl / m.l_oce, v_hat, m.v_tau, dt, v_ef)
-        return v_hat, history
+    # Normalising by l_oce multiplies by its inverse: the force balance below is evaluated in
+    # every Newton iteration, where a division per use would cost as much as the history law.
+    per_l_oce = 1.0 / m.l_oce
+    per_step = per_l_oce / dt
+    v_ef = state.dl * per_step
+    held = mh_held(c, state.history, v_ef, m.v_tau, dt)
 
     def ce_force(Q, dl):
-        v_hat, history = advance(Q, dl)
+        v_hat = dl * per_step
         l_ce = state.l_ce + dl
         hill = hill_active_force(p, Q, l_ce) * force_velocity(m, v_hat)
-        return hill + m.F_o * mh_force(c, history, Q, l_ce / m.l_oce, m.v_tau)
+        history = mh_step_force(c, held, Q, dl * per_l_oce, v_hat, l_ce * per_l_oce, m.v_tau)
+        return hill + m.F_o * history
 
     q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force)
-    _, history = advance(Q, dl)
+    history = mh_induce(c, state.history, Q, dl * per_l_oce, dl * per_step, m.v_tau, dt, v_ef)
     return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history)
 
 
