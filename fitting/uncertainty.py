@@ -60,9 +60,14 @@ def gauss_newton(model, params, batches, names, values, *, dt) -> Uncertainty:
     s2 = float(res @ res) / dof
     JtJ = J.T @ J
     col = np.sqrt(np.diag(JtJ))
+    # Vanishing sensitivity is judged per relative change of each constant (|theta| times its
+    # column), so that constants of very different magnitude (pee_p near 1e-13 N beside F_o
+    # near 20 N) are compared on one scale.
+    magnitude = np.where(np.asarray(theta) != 0, np.abs(np.asarray(theta)), 1.0)
+    relative = col * magnitude
     unidentifiable: dict[str, str] = {}
     for i, name in enumerate(names):
-        if not col[i] > 1e-12 * max(float(np.max(col)), 1e-300):
+        if not relative[i] > 1e-12 * max(float(np.max(relative)), 1e-300):
             unidentifiable[name] = "the force does not depend on it (zero sensitivity)"
     safe = np.where(col > 0, col, 1.0)
     R = JtJ / np.outer(safe, safe)

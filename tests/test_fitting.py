@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import muscle_jax as mj
-from fitting import fit, make_batches, make_transform, weighted_loss
+from fitting import fit, gauss_newton, make_batches, make_transform, weighted_loss
 from fitting.loss import batch_params
 from muscle_jax.datasets import Dataset, Trial
+from muscle_jax.elements import optimum_mtc_length
 from muscle_jax.params import with_values
 
 RAMPS = (mj.Ramp(-27.0), mj.Ramp(8.0), mj.Ramp(-35.0, after=0.6), mj.Ramp(8.0, after=0.6))
@@ -254,3 +255,19 @@ def test_fraction_transform_round_trips_and_keeps_inside_the_bounds():
     np.testing.assert_allclose(t.dvalue_dz(z), numeric, rtol=1e-4)
     with pytest.raises(ValueError, match="fraction"):
         t.to_z([1.5, 0.2])
+
+
+def test_constants_of_very_different_magnitude_are_not_called_insensitive(default_params):
+    """``pee_p`` beside ``F_o``: the force depends on both, although the Jacobian column of
+    ``pee_p`` in its own units is about 1e15 times larger (d F / d pee_p is ``exp(r l_m)``, with
+    a steep PEE of ``r`` = 0.75 /mm carrying the same passive force at optimum length)."""
+    p0 = default_params["mh"]
+    l_opt = float(optimum_mtc_length(p0.muscle))
+    pee_p = p0.muscle.pee_p * np.exp((p0.muscle.pee_r - 0.75) * l_opt)
+    true = with_values(p0, {"pee_r": 0.75, "pee_p": pee_p})
+    data = synthetic("mh", true, ramps=RAMPS[:1], noise=0.02, seed=1)
+    batches = make_batches(data, true)
+    names = ("F_o", "pee_p")
+    unc = gauss_newton("mh", true, batches, names, [true.muscle.F_o, true.muscle.pee_p], dt=1e-4)
+    assert unc.unidentifiable == {}
+    assert all(np.isfinite(unc.stderr[n]) and unc.stderr[n] > 0 for n in names)
