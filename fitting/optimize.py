@@ -10,6 +10,7 @@ message). The loop state can be checkpointed after every step and resumed.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import os
@@ -274,14 +275,33 @@ def _load_checkpoint(path: Path, template_state, fingerprint: str) -> _Loop:
         raise MuscleJaxError(f"{path}: not a usable fit checkpoint ({exc})") from None
 
 
-@partial(jax.jit, static_argnames=("model", "transform", "dt", "mesh"))
 def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt, mesh=None):
     """Loss and gradient at every start's ``z`` (leading axis), compiled once per model, free
-    constants, batch shapes, ``dt`` and mesh: the parameter values and the data are arguments, so
-    a second fit of the same shape reuses the compiled function."""
+    constants, batch shapes, ``dt`` and mesh: the parameter values, the data and the transform's
+    scales (which come from the start values) are arguments, and the trial ids (static in a
+    :class:`~fitting.loss.TrialBatch`, unused by the loss) are blanked, so a second fit of the same
+    shape, from any start and on any trials, reuses the compiled function."""
+    scales = jnp.asarray(transform.scales, float)
+    anonymous = [dataclasses.replace(b, ids=("",) * len(b.ids)) for b in batches]
+    return _compiled_value_and_grad(
+        Z,
+        scales,
+        params=params,
+        batches=anonymous,
+        model=model,
+        names=transform.names,
+        kinds=transform.kinds,
+        dt=dt,
+        mesh=mesh,
+    )
+
+
+@partial(jax.jit, static_argnames=("model", "names", "kinds", "dt", "mesh"))
+def _compiled_value_and_grad(Z, scales, *, params, batches, model, names, kinds, dt, mesh):
+    transform = Transform(names, kinds, tuple(scales))
 
     def loss_fn(z):
-        values = dict(zip(transform.names, transform.to_values(z), strict=True))
+        values = dict(zip(names, transform.to_values(z), strict=True))
         return weighted_loss(model, params, batches, values, dt=dt, mesh=mesh)
 
     return jax.vmap(jax.value_and_grad(loss_fn))(Z)
