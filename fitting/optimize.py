@@ -336,9 +336,14 @@ def _run(
     optimizer, learning_rate, steps = opt
     gtol, ftol, patience = stops
 
-    data = {"params": params, "batches": list(batches)}
     value_and_grad = partial(
-        _value_and_grad, **data, model=model, transform=transform, dt=dt, mesh=mesh
+        _value_and_grad,
+        params=params,
+        batches=list(batches),
+        model=model,
+        transform=transform,
+        dt=dt,
+        mesh=mesh,
     )
     solver, direction = _solver(optimizer, learning_rate, steps)
     # scale_by_lbfgs returns the preconditioned gradient; Adam returns the update itself.

@@ -3,6 +3,8 @@ against the general power law (values and gradients, every SEE constant), the on
 forces against the filters they stand for, the early exit of the Newton loop against solving each
 contraction alone, and the batch predicates."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -180,3 +182,16 @@ def test_mixed_exponents_in_one_batch_equal_each_alone():
             "mh", p._replace(muscle=p.muscle._replace(see_u=float(u))), proto, dt=DT
         )
         np.testing.assert_allclose(together.F[i], alone.F, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("model", ["h", "mh", "ed"])
+def test_choosing_the_see_path_once_gives_the_per_step_choice(model):
+    # A caller that decides the path for a whole simulation (square=True or False) must get the
+    # result of the per-step decision (square=None), on either path.
+    p = mj.load_params(None, model=model)
+    proto = mj.isokinetic(mj.Ramp(-27.0, duration=0.05))
+    base = mj.MODELS[model]
+    per_step = mj.simulate(base, p, proto, dt=DT).F
+    for square in (True, False):
+        once = base._replace(step=functools.partial(base.step, square=square))
+        np.testing.assert_allclose(mj.simulate(once, p, proto, dt=DT).F, per_step, atol=1e-11)

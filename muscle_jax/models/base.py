@@ -1,8 +1,8 @@
 """What the three models share: parameters, state, the implicit CE step and the observed outputs.
 
 A model is a pair of pure functions, ``init(params, l_m, S) -> state`` and
-``step(params, state, l_m, S, dt, iterations) -> state``, over immutable pytrees, plus
-``history_force`` for the outputs. Each step:
+``step(params, state, l_m, S, dt, iterations, square=None) -> state``, over immutable pytrees, plus
+``history_force`` for the outputs (``square``: see :func:`implicit_step`). Each step:
 
 1. advances the active state ``Q`` (:mod:`muscle_jax.activation`);
 2. solves the force balance of CE and SEE at the end of the step for the CE length change ``dl``
@@ -110,13 +110,17 @@ def square_see(m: Muscle):
     return batch_all(lax.stop_gradient(m.see_u) == SQUARE_EXPONENT)
 
 
-def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force):
+def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force, square=None):
     """Steps 1 and 2 above: the new ``q``, ``Q`` and the solved CE length change ``dl`` (mm).
 
     ``ce_force(Q, dl)`` is the model's CE force (N) at the end of a step of length change ``dl``.
     Where every contraction of the batch has a quadratic SEE (:func:`square_see`), the force
     balance is solved with ``see_force(..., square=True)``: the same values and derivatives, with
-    no ``log`` or ``exp`` in the Newton iterations.
+    no ``log`` or ``exp`` in the Newton iterations. With ``square=None`` that choice is a
+    ``lax.cond`` in every step; a caller that has made it once for a whole simulation, with
+    :func:`square_see`, passes ``square=True`` or ``False`` and saves the ``cond`` (about 6 % of a
+    step at batch 1024, 15 % at batch 16: XLA does not hoist the step's constant scalar work out
+    of a ``cond``'s branches).
     """
     m = p.muscle
     q = activation_step(m, state.q, S, dt)
@@ -130,7 +134,10 @@ def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force):
 
         return solve_increasing(residual, state.dl, -bound, bound, iterations, tolerance)
 
-    dl = lax.cond(square_see(m), lambda: solve(True), lambda: solve(False))
+    if square is None:
+        dl = lax.cond(square_see(m), lambda: solve(True), lambda: solve(False))
+    else:
+        dl = solve(bool(square))
     return q, Q, dl
 
 

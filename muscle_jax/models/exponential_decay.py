@@ -33,7 +33,7 @@ def init(p: Params, l_m) -> State:
     )
 
 
-def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
+def step(p: Params, state: State, l_m, S, dt, iterations: int, square=None) -> State:
     """One step of the ED model to MTC length ``l_m`` (mm) under stimulation ``S``."""
     m, c = p.muscle, p.history
     per_l_oce = 1.0 / m.l_oce
@@ -43,7 +43,7 @@ def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
         history = ed_step_force(c, held, Q, dl * per_l_oce)
         return ed_active_force(p, Q, state.l_ce + dl) + m.F_o * history
 
-    q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force)
+    q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
     history = ed_induce(c, state.history, Q, dl * per_l_oce, dt)
     return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history)
 

@@ -33,7 +33,7 @@ def init(p: Params, l_m) -> State:
     return initial_state(p, l_m, lambda Q, l_ce: hill_active_force(p, Q, l_ce), ())
 
 
-def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
+def step(p: Params, state: State, l_m, S, dt, iterations: int, square=None) -> State:
     """One step of the H model to MTC length ``l_m`` (mm) under stimulation ``S``."""
     m = p.muscle
 
@@ -41,7 +41,7 @@ def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
         v_hat = dl / (dt * m.l_oce)
         return hill_active_force(p, Q, state.l_ce + dl) * force_velocity(m, v_hat)
 
-    q, _, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force)
+    q, _, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
     return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=())
 
 

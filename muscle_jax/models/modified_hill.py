@@ -27,7 +27,7 @@ def init(p: Params, l_m) -> State:
     )
 
 
-def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
+def step(p: Params, state: State, l_m, S, dt, iterations: int, square=None) -> State:
     """One step of the MH model to MTC length ``l_m`` (mm) under stimulation ``S``."""
     m, c = p.muscle, p.history
     # Normalising by l_oce multiplies by its inverse: the force balance below is evaluated in
@@ -44,7 +44,7 @@ def step(p: Params, state: State, l_m, S, dt, iterations: int) -> State:
         history = mh_step_force(c, held, Q, dl * per_l_oce, v_hat, l_ce * per_l_oce, m.v_tau)
         return hill + m.F_o * history
 
-    q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force)
+    q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
     history = mh_induce(c, state.history, Q, dl * per_l_oce, dl * per_step, m.v_tau, dt, v_ef)
     return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history)
 
