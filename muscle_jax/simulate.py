@@ -32,10 +32,10 @@ from muscle_jax.protocols import Protocol, check_protocol
 DEFAULT_DT = 1e-4
 #: Safeguarded Newton iterations per step, warm-started from the previous step's root.
 NEWTON_ITERATIONS = 4
-#: CE steps per rematerialised chunk of the scan (a whole number of samples, at least one): 2
-#: samples at the default ``dt`` and 1 kHz sampling. Of 10-200 steps, 20-50 made value and gradient
-#: cheapest at batches 16 to 1024 (docs/numerics.md, "Checkpointing").
-REMAT_STEPS = 20
+#: CE steps per rematerialised chunk of the scan (a whole number of samples, at least one): 5
+#: samples at the default ``dt`` and 1 kHz sampling. Of 10-200 steps, 20-100 made value and
+#: gradient cheapest at batches 16 to 1024 (docs/numerics.md, "Checkpointing").
+REMAT_STEPS = 50
 
 
 class Trace(NamedTuple):

@@ -74,7 +74,7 @@ def test_chunked_values_and_gradients_equal_the_plain_scan(model, default_params
 
 def test_default_chunks_at_the_default_dt_give_the_plain_scan(default_params):
     params = default_params["mh"]
-    # 0.253 s: 253 intervals, 126 chunks of 2 samples and a padded 127th.
+    # 0.253 s: 253 intervals, 50 chunks of 5 samples and a padded 51st.
     protocol = mj.isokinetic(mj.Ramp(-27.0, duration=0.053, after=0.0))
     assert len(protocol.time) - 1 == 253
     plain = mj.simulate("mh", params, protocol, remat_steps=0)
