@@ -5,13 +5,15 @@
 contraction repeated), laid out along the mesh's ``"batch"`` axis (``NamedSharding`` with
 ``PartitionSpec("batch")``; unbatched arguments are replicated), simulated, and the padding is
 dropped from the results. Every contraction is independent, so each device simulates its share
-and only the loss's sums cross devices. On several hosts the mesh spans every process's devices
-(``jax.distributed``; docs/scaling.md).
+on its own (``jax.shard_map``): nothing crosses devices inside the simulation, not even the
+Newton loop's test whether the whole batch has converged (``numerics.batch_any``), which then
+asks only the device's share; only the loss's sums cross devices. On several hosts the mesh spans
+every process's devices (``jax.distributed``; docs/scaling.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -78,6 +80,39 @@ def place(tree: Any, mesh: Mesh, *, batched: bool) -> Any:
         return jax.device_put(x, sharding)
 
     return jax.tree_util.tree_map(one, tree)
+
+
+def sharded_vmap(fn: Callable, in_axes: tuple, mesh: Mesh, *args) -> Any:
+    """``jax.vmap(fn, in_axes)(*args)`` with the batch split along ``mesh``'s ``"batch"`` axis.
+
+    The batched arguments (``in_axes`` 0) are padded to a multiple of the axis's device count by
+    repeating their last row, each device maps ``fn`` over its rows (``jax.shard_map``; unbatched
+    arguments, ``in_axes`` None, are replicated), and the padding is dropped from the results,
+    whose leaves all have the batch as their leading axis.
+    """
+    devices = check_mesh(mesh)
+    batched = [a for a, axis in zip(args, in_axes, strict=True) if axis == 0]
+    n = jax.tree_util.tree_leaves(batched[0])[0].shape[0]
+    size = -(-n // devices) * devices
+    placed = [
+        place(pad_batch(a, n, size), mesh, batched=True)
+        if axis == 0
+        else place(a, mesh, batched=False)
+        for a, axis in zip(args, in_axes, strict=True)
+    ]
+    specs = tuple(PartitionSpec(BATCH_AXIS) if axis == 0 else PartitionSpec() for axis in in_axes)
+    local = jax.shard_map(
+        jax.vmap(fn, in_axes=in_axes),
+        mesh=mesh,
+        in_specs=specs,
+        out_specs=PartitionSpec(BATCH_AXIS),
+        # Every output is split along the batch, so there is no replication to check; the check
+        # would also refuse the scans' carries, which start from constants (invariant) and become
+        # the device's own (varying).
+        check_vma=False,
+    )
+    out = local(*placed)
+    return out if size == n else jax.tree_util.tree_map(lambda x: x[:n], out)
 
 
 def gather(x) -> np.ndarray:

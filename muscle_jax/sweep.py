@@ -19,7 +19,7 @@ from muscle_jax.protocols import (
     isometric_reference,
     stack,
 )
-from muscle_jax.sharding import check_mesh, gather, pad_batch, place
+from muscle_jax.sharding import gather, sharded_vmap
 from muscle_jax.simulate import (
     DEFAULT_DT,
     NEWTON_ITERATIONS,
@@ -66,18 +66,7 @@ def sweep(
 
     if mesh is None:
         return jax.vmap(one, in_axes=axes)(params, protocols)
-    devices = check_mesh(mesh)
-    args = (params, protocols)
-    n = jax.tree_util.tree_leaves(args[axes.index(0)])[0].shape[0]
-    size = -(-n // devices) * devices
-    args = tuple(
-        place(pad_batch(a, n, size), mesh, batched=True)
-        if axis == 0
-        else place(a, mesh, batched=False)
-        for a, axis in zip(args, axes, strict=True)
-    )
-    traces = jax.vmap(one, in_axes=axes)(*args)
-    return traces if size == n else jax.tree_util.tree_map(lambda x: x[:n], traces)
+    return sharded_vmap(one, axes, mesh, params, protocols)
 
 
 class SweepRow(NamedTuple):
