@@ -556,14 +556,20 @@ def _traces(model: str, params: Params, data: Dataset, dt: float):
     return [t.id for t in used], time, measured, fitted
 
 
-def _run_predict(args: argparse.Namespace) -> int:
+def _data_and_params(args: argparse.Namespace):
+    """The dataset folder, its trials chosen by ``--trials``, and the parameter set's name and
+    constants, for ``fit`` and ``predict``."""
     data_dir = args.data if args.data is not None else REFERENCE_DATA
     dataset = load_dataset(data_dir)
     trials = [n.strip() for n in (args.trials or "").split(",") if n.strip()]
     if trials:
         dataset = select_trials(dataset, trials)
     params_name = args.params if args.params is not None else DEFAULT_SETS[args.model]
-    params = load_params(args.params, model=args.model)
+    return data_dir, dataset, params_name, load_params(args.params, model=args.model)
+
+
+def _run_predict(args: argparse.Namespace) -> int:
+    data_dir, dataset, params_name, params = _data_and_params(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
     _check_out(out, RESULT_FILES["predict"], args.force)
     ids, time, measured, simulated = _traces(args.model, params, dataset, args.dt)
@@ -605,13 +611,7 @@ def _run_predict(args: argparse.Namespace) -> int:
 
 
 def _run_fit(args: argparse.Namespace) -> int:
-    data_dir = args.data if args.data is not None else REFERENCE_DATA
-    dataset = load_dataset(data_dir)
-    trials = [n.strip() for n in (args.trials or "").split(",") if n.strip()]
-    if trials:
-        dataset = select_trials(dataset, trials)
-    params_name = args.params if args.params is not None else DEFAULT_SETS[args.model]
-    params = load_params(args.params, model=args.model)
+    data_dir, dataset, params_name, params = _data_and_params(args)
     out = args.out if args.out is not None else Path("out") / f"fit-{args.model}"
     if args.recipe and args.free:
         raise UsageError("--free and --recipe exclude each other: the recipe names its constants")
