@@ -32,8 +32,10 @@ def activation_step(m: Muscle, q, S, dt):
       S: stimulation held over the step, a gate in ``[0, 1]``.
       dt: step (s).
     """
-    tau = jnp.where(q < S, m.tau_rise, m.tau_decay)
-    return S + (q - S) * jnp.exp(-dt / tau)
+    # One factor per time constant, selected per element: with the constants shared by the batch
+    # each exponential is a scalar, computed once per step instead of once per contraction.
+    decay = jnp.where(q < S, jnp.exp(-dt / m.tau_rise), jnp.exp(-dt / m.tau_decay))
+    return S + (q - S) * decay
 
 
 def gate_from_pulse_train(pulses, sample_dt: float, rate_hz: float):
