@@ -40,7 +40,7 @@ from muscle_jax.protocols import (  # noqa: E402
     stack,
     stretch_shortening,
 )
-from muscle_jax.sharding import batch_mesh  # noqa: E402
+from muscle_jax.sharding import batch_mesh, use_cpu_cores  # noqa: E402
 from muscle_jax.simulate import DEFAULT_DT, Trace, simulate  # noqa: E402
 from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep  # noqa: E402
 
@@ -80,6 +80,7 @@ __all__ = [
     "stretch_shortening",
     "subject_muscle",
     "sweep",
+    "use_cpu_cores",
     "write_dataset",
     "write_import",
 ]

@@ -14,6 +14,7 @@ parameter sets or protocols), 130 when interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
@@ -28,6 +29,7 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.sharding import Mesh
 
 from fitting.loss import make_batches, predict
 from fitting.optimize import FitResult, fit
@@ -56,6 +58,7 @@ from muscle_jax.params import DEFAULT_SETS, load_params, params_document
 from muscle_jax.plotting import plot_fit, plot_sweep, plot_trace, save_figure
 from muscle_jax.protocols import Ramp
 from muscle_jax.report import FIGURES, build_report, error_table_text
+from muscle_jax.sharding import batch_mesh, gather, use_cpu_cores
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.sweep import SweepRow, isokinetic_sweep
 
@@ -101,6 +104,17 @@ def _add_model_and_params(parser: argparse.ArgumentParser, role: str) -> None:
         metavar="NAME|FILE",
         help=f"built-in parameter set or JSON parameter file: {role} (default: the model's own "
         "set: " + ", ".join(f"{m}: {s}" for m, s in sorted(DEFAULT_SETS.items())) + ")",
+    )
+
+
+def _add_cores(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--cores",
+        type=int,
+        metavar="N",
+        help="CPU cores to split the batch across, one JAX device each (default: every core "
+        "this process may use; ignored on a GPU, and where XLA_FLAGS already sets "
+        "--xla_force_host_platform_device_count)",
     )
 
 
@@ -180,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated MTC ramp velocities (mm/s; default %(default)s, the paper's Fig. 3)",
     )
     _add_common(sweep, "sweep")
+    _add_cores(sweep)
 
     fit_cmd = commands.add_parser(
         "fit",
@@ -233,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
         "output folder, written after every step) to the result it would have reached",
     )
     fit_cmd.add_argument("--json", action="store_true", help="print fit.json on stdout too")
+    _add_cores(fit_cmd)
 
     predict_cmd = commands.add_parser(
         "predict",
@@ -262,6 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     predict_cmd.add_argument("--force", action="store_true", help="overwrite earlier results")
     predict_cmd.add_argument("--json", action="store_true", help="print predict.json on stdout too")
+    _add_cores(predict_cmd)
 
     reproduce = commands.add_parser(
         "reproduce",
@@ -459,11 +476,27 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mesh(args: argparse.Namespace) -> Mesh | None:
+    """A mesh over every device after ``--cores`` (:func:`muscle_jax.use_cpu_cores`), or None
+    where JAX has one device.
+
+    Without ``--cores`` the CPU gets one device per core unless ``XLA_FLAGS`` already sets the
+    device count, or JAX has already started in this process (``main`` called from Python): then
+    the devices JAX has are used.
+    """
+    if args.cores is not None:
+        use_cpu_cores(args.cores)
+    elif "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        with contextlib.suppress(MuscleJaxError):
+            use_cpu_cores()
+    return batch_mesh() if len(jax.devices()) > 1 else None
+
+
 def _run_sweep(args: argparse.Namespace) -> int:
     params, params_name, out = _setup(args, "sweep")
     ramps = [_ramp(v, args) for v in parse_velocities(args.velocities)]
     _check_out(out, RESULT_FILES["sweep"], args.force)
-    result = isokinetic_sweep(args.model, params, ramps, dt=args.dt)
+    result = isokinetic_sweep(args.model, params, ramps, dt=args.dt, mesh=_mesh(args))
     rows = result.rows
     csv_name, png_name = RESULT_FILES["sweep"]
     files = _write_outputs(
@@ -536,18 +569,21 @@ def fit_document(result: FitResult, *, data: str, command: str, extra: dict) -> 
     )
 
 
-def _fitted_traces(model: str, result: FitResult, dataset: Dataset, dt: float):
+def _fitted_traces(
+    model: str, result: FitResult, dataset: Dataset, dt: float, mesh: Mesh | None = None
+):
     """Time, measured and fitted force of each trial the fit used."""
     used = [t for t in dataset.trials if t.id in result.per_trial_rmse_N]
-    return _traces(model, result.params, dataclasses.replace(dataset, trials=tuple(used)), dt)
+    chosen = dataclasses.replace(dataset, trials=tuple(used))
+    return _traces(model, result.params, chosen, dt, mesh)
 
 
-def _traces(model: str, params: Params, data: Dataset, dt: float):
+def _traces(model: str, params: Params, data: Dataset, dt: float, mesh: Mesh | None = None):
     """Trial ids, and time (s), measured and simulated force (N) of each trial, by id."""
     used = list(data.trials)
     time, measured, fitted = {}, {}, {}
     for b in make_batches(data, params):
-        force = jax.device_get(predict(model, params, b, {}, dt=dt))
+        force = gather(predict(model, params, b, {}, dt=dt, mesh=mesh))
         for i, trial_id in enumerate(b.ids):
             n = int(b.mask[i].sum())
             time[trial_id] = b.protocols.time[i][:n]
@@ -572,7 +608,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = _data_and_params(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
     _check_out(out, RESULT_FILES["predict"], args.force)
-    ids, time, measured, simulated = _traces(args.model, params, dataset, args.dt)
+    ids, time, measured, simulated = _traces(args.model, params, dataset, args.dt, _mesh(args))
     per_trial = {i: float(np.sqrt(np.mean((simulated[i] - measured[i]) ** 2))) for i in ids}
     err = np.concatenate([simulated[i] - measured[i] for i in ids])
     rmse = float(np.sqrt(np.mean(err**2)))
@@ -620,6 +656,7 @@ def _run_fit(args: argparse.Namespace) -> int:
     _check_out(out, RESULT_FILES["fit"], args.force)
     checkpoint = out.parent / f".{out.name}.checkpoint"
     out.parent.mkdir(parents=True, exist_ok=True)
+    mesh = _mesh(args)
     options = {
         "optimizer": args.optimizer,
         "steps": args.steps,
@@ -627,6 +664,7 @@ def _run_fit(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "progress": sys.stderr.isatty(),
         "resume": args.resume,
+        "mesh": mesh,
     }
     if args.recipe:
         result, _ = run_recipe(
@@ -672,7 +710,7 @@ def _run_fit(args: argparse.Namespace) -> int:
         description=f"Constants fitted by `{command}`.",
         provenance=provenance,
     )
-    ids, time, measured, fitted = _fitted_traces(args.model, result, dataset, args.dt)
+    ids, time, measured, fitted = _fitted_traces(args.model, result, dataset, args.dt, mesh)
     title = f"{args.model.upper()} fit to {Path(data_dir).name}: RMSE {result.rmse_N:.4f} N"
     files = _write_outputs(
         out,

@@ -9,11 +9,17 @@ on its own (``jax.shard_map``): nothing crosses devices inside the simulation, n
 Newton loop's test whether the whole batch has converged (``numerics.batch_any``), which then
 asks only the device's share; only the loss's sums cross devices. On several hosts the mesh spans
 every process's devices (``jax.distributed``; docs/scaling.md).
+
+On a CPU, JAX runs one device, and a batch simulated on it uses about one core. One CPU device per
+core (:func:`use_cpu_cores`) and a mesh over them run every core's share at once: 1024 isokinetic
+contractions took about half the time on 2 cores (docs/scaling.md, "Every core of a CPU").
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import jax
@@ -26,6 +32,38 @@ from muscle_jax.errors import MuscleJaxError
 
 #: The mesh axis along which batches are split.
 BATCH_AXIS = "batch"
+
+
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask where the system has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def use_cpu_cores(n: int | None = None) -> int:
+    """Run JAX's CPU backend as ``n`` devices (default :func:`available_cores`): one per core, so
+    that a batch split across them with :func:`batch_mesh` runs on every core. Returns ``n``.
+
+    JAX fixes its devices when it starts its backends, at the first computation: call this right
+    after the imports. Asking again for the number JAX already has is allowed; any other number
+    raises :class:`~muscle_jax.errors.MuscleJaxError`. Only the CPU backend is affected: on a GPU
+    machine ``jax.devices()`` stays the GPUs.
+    """
+    n = available_cores() if n is None else n
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise MuscleJaxError(f"the number of CPU devices must be a positive integer, got {n!r}")
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        have = len(jax.devices("cpu"))
+        if have != n:
+            raise MuscleJaxError(
+                f"JAX has already started with {have} CPU device(s); call "
+                f"muscle_jax.use_cpu_cores({n}) before the first JAX computation, right after "
+                "the imports"
+            ) from None
+    return n
 
 
 def batch_mesh(devices: Sequence[jax.Device] | int | None = None) -> Mesh:
@@ -89,6 +127,11 @@ def sharded_vmap(fn: Callable, in_axes: tuple, mesh: Mesh, *args) -> Any:
     repeating their last row, each device maps ``fn`` over its rows (``jax.shard_map``; unbatched
     arguments, ``in_axes`` None, are replicated), and the padding is dropped from the results,
     whose leaves all have the batch as their leading axis.
+
+    The mapped call is compiled once per ``(fn, in_axes, mesh)`` and argument shapes: pass the
+    same ``fn`` object from call to call (:func:`muscle_jax.sweep` keeps one per set of options).
+    Called outside ``jit``, a ``shard_map`` would otherwise run ``fn``'s operations one by one,
+    compiling each of them on every call.
     """
     devices = check_mesh(mesh)
     batched = [a for a, axis in zip(args, in_axes, strict=True) if axis == 0]
@@ -100,6 +143,13 @@ def sharded_vmap(fn: Callable, in_axes: tuple, mesh: Mesh, *args) -> Any:
         else place(a, mesh, batched=False)
         for a, axis in zip(args, in_axes, strict=True)
     ]
+    out = _mapped(fn, tuple(in_axes), mesh, *placed)
+    return out if size == n else jax.tree_util.tree_map(lambda x: x[:n], out)
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _mapped(fn: Callable, in_axes: tuple, mesh: Mesh, *args) -> Any:
+    """``fn`` mapped over each device's rows of the batch (:func:`sharded_vmap`)."""
     specs = tuple(PartitionSpec(BATCH_AXIS) if axis == 0 else PartitionSpec() for axis in in_axes)
     local = jax.shard_map(
         jax.vmap(fn, in_axes=in_axes),
@@ -111,8 +161,7 @@ def sharded_vmap(fn: Callable, in_axes: tuple, mesh: Mesh, *args) -> Any:
         # the device's own (varying).
         check_vma=False,
     )
-    out = local(*placed)
-    return out if size == n else jax.tree_util.tree_map(lambda x: x[:n], out)
+    return local(*args)
 
 
 def gather(x) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Literal, NamedTuple
 
 import jax
@@ -58,15 +59,23 @@ def sweep(
     check_params(resolve_model(model), params)
     check_protocol(protocols)
     axes = {"protocols": (None, 0), "params": (0, None), "both": (0, 0)}[over]
+    one = _one_contraction(model, dt, iterations, jnp.dtype(dtype), remat_steps)
+    if mesh is None:
+        return jax.vmap(one, in_axes=axes)(params, protocols)
+    return sharded_vmap(one, axes, mesh, params, protocols)
+
+
+@functools.lru_cache(maxsize=64)
+def _one_contraction(model, dt, iterations, dtype, remat_steps):
+    """``(params, protocol) -> Trace`` with these options: one function object per set of
+    options, so that a sharded sweep reuses its compiled program (:func:`sharded_vmap`)."""
 
     def one(p, proto):
         return simulate(
             model, p, proto, dt=dt, iterations=iterations, dtype=dtype, remat_steps=remat_steps
         )
 
-    if mesh is None:
-        return jax.vmap(one, in_axes=axes)(params, protocols)
-    return sharded_vmap(one, axes, mesh, params, protocols)
+    return one
 
 
 class SweepRow(NamedTuple):

@@ -2,6 +2,7 @@
 (``XLA_FLAGS=--xla_force_host_platform_device_count=4``, set before JAX starts, so in a
 subprocess) the sharded sweep, fitting loss and gradient equal the unsharded ones."""
 
+import json
 import os
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import pytest
 from jax.sharding import Mesh
 
 import muscle_jax as mj
+from muscle_jax import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,6 +61,18 @@ SCRIPT = textwrap.dedent(
         out[f"sweep_{over}_plain"] = np.asarray(plain.F)
         out[f"sweep_{over}_split"] = np.asarray(split.F)
         out[f"sweep_{over}_devices"] = np.asarray(len(split.F.sharding.device_set))
+
+    # A second sharded sweep of the same shapes, with new values, compiles nothing.
+    compiles = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, duration, **_: compiles.append(event)
+        if event == "/jax/core/compile/backend_compile_duration"
+        else None
+    )
+    again = mj.sweep("mh", p._replace(muscle=p.muscle._replace(F_o=12.0)), protocols, dt=dt,
+                     mesh=mesh)
+    jax.block_until_ready(again.F)
+    out["recompiles"] = np.asarray(len(compiles))
 
     # The fitting loss and its gradient as fitting.fit evaluates them: 5 trials of three
     # subjects (padded to 8), two starts.
@@ -121,6 +135,10 @@ def test_sharded_loss_and_gradient_equal_unsharded(results):
     assert results["loss_plain"][0] != results["loss_plain"][1]
 
 
+def test_a_second_sharded_sweep_compiles_nothing(results):
+    assert int(results["recompiles"]) == 0
+
+
 def test_a_mesh_without_a_batch_axis_is_refused(results):
     message = str(results["wrong_axis_error"])
     assert "'data'" in message and "'batch'" in message
@@ -134,3 +152,81 @@ def test_mesh_checks_on_one_device(default_params):
         mj.batch_mesh(1000)
     mesh = mj.batch_mesh(1)
     assert isinstance(mesh, Mesh) and mesh.axis_names == ("batch",)
+
+
+#: One CPU device per core asked for by the library and by the command (3, more than this
+#: machine's cores: JAX emulates them all the same), then a clash with JAX's devices.
+CORES_SCRIPT = textwrap.dedent(
+    """
+    import json
+    import sys
+
+    import muscle_jax as mj
+    from muscle_jax import cli
+
+    assert mj.use_cpu_cores(3) == 3
+    import jax
+
+    out = {"devices": len(jax.devices())}
+    out["again"] = mj.use_cpu_cores(3)
+    try:
+        mj.use_cpu_cores(2)
+    except mj.MuscleJaxError as exc:
+        out["clash"] = str(exc)
+    folder = sys.argv[1]
+    out["split_status"] = cli.main(
+        ["sweep", "--model", "mh", "--velocities", "-60,-27,8", "--dt", "5e-4",
+         "--out", folder + "/split", "--cores", "3", "--no-cache"]
+    )
+    out["clash_status"] = cli.main(
+        ["sweep", "--model", "mh", "--velocities", "-60,-27,8", "--dt", "5e-4",
+         "--out", folder + "/clash", "--cores", "2", "--no-cache"]
+    )
+    print(json.dumps(out))
+    """
+)
+
+
+def test_use_cpu_cores_splits_the_command_across_cores(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    done = subprocess.run(
+        [sys.executable, "-c", CORES_SCRIPT, str(tmp_path)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 3 and out["again"] == 3
+    assert "already started with 3 CPU device(s)" in out["clash"]
+    assert out["split_status"] == 0 and out["clash_status"] == 2
+    assert not (tmp_path / "clash").exists()
+    # The same sweep on this process's one device, through the same command.
+    status = cli.main(
+        [
+            "sweep",
+            "--model",
+            "mh",
+            "--velocities",
+            "-60,-27,8",
+            "--dt",
+            "5e-4",
+            "--out",
+            str(tmp_path / "one"),
+            "--no-cache",
+        ]
+    )
+    assert status == 0
+    split = np.genfromtxt(tmp_path / "split" / "sweep.csv", delimiter=",", names=True)
+    one = np.genfromtxt(tmp_path / "one" / "sweep.csv", delimiter=",", names=True)
+    # The CSV holds 10 significant digits: sharded and unsharded forces agree to about 1e-12.
+    for name in one.dtype.names:
+        np.testing.assert_allclose(split[name], one[name], rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("n", [0, -1, 1.5, True])
+def test_use_cpu_cores_refuses_a_bad_count(n):
+    with pytest.raises(mj.MuscleJaxError, match="positive integer"):
+        mj.use_cpu_cores(n)
