@@ -2,7 +2,8 @@
 backpropagating through whole contractions.
 
 Floors: :mod:`fitting.transforms` (unconstrained variables), :mod:`fitting.loss` (batched,
-masked loss over trials), :mod:`fitting.optimize` (optax L-BFGS / Adam, several starts),
+masked loss over trials), :mod:`fitting.optimize` (optax L-BFGS / Adam, or optimistix's
+Levenberg-Marquardt from :mod:`fitting.least_squares`; several starts),
 :mod:`fitting.uncertainty` (Gauss-Newton standard errors), :mod:`fitting.recipes` (the paper's
 staged procedure).
 """

@@ -1,11 +1,16 @@
-"""Optimisation: optax L-BFGS (default) or Adam on the unconstrained variables, several starts run
+"""Optimisation: optax L-BFGS (default) or Adam on the loss, or optimistix's Levenberg-Marquardt
+on its residuals (:mod:`fitting.least_squares`), in the unconstrained variables; several starts run
 together with ``vmap``, the best kept.
 
-Stopping: when the gradient norm (in the unconstrained variables) falls below ``gtol``, or the
-loss changes by less than ``ftol`` relative to itself over ``patience`` successive steps, or
-after ``steps`` steps. A trial step to a NaN or inf loss is halved until the loss is finite; a
-start for which no halving helps stops at its last good point (``converged`` false, with a
-message). The loop state can be checkpointed after every step and resumed.
+Stopping (L-BFGS, Adam): when the gradient norm (in the unconstrained variables) falls below
+``gtol``, or the loss changes by less than ``ftol`` relative to itself over ``patience`` successive
+steps, or after ``steps`` steps. A trial step to a NaN or inf loss is halved until the loss is
+finite; a start for which no halving helps stops at its last good point (``converged`` false, with
+a message). Levenberg-Marquardt: when the gradient norm falls below ``gtol``, or optimistix's test
+holds with ``rtol = atol = sqrt(ftol)`` (:func:`fitting.least_squares.lm_tolerance`), or after
+``steps`` trial points; a NaN or inf loss rejects the trial point and shrinks the trust region,
+and a start with :data:`~fitting.least_squares.MAX_REJECTIONS` rejections in a row stops at its
+last good point. The loop state can be checkpointed after every step and resumed.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import optax
 from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
+from fitting.least_squares import MAX_REJECTIONS, LMState, lm_init, lm_step, lm_tolerance
 from fitting.loss import TrialBatch, force_errors, weighted_loss
 from fitting.transforms import Transform, make_transform
 from fitting.uncertainty import Uncertainty, gauss_newton
@@ -36,6 +42,9 @@ from muscle_jax.models import Params
 from muscle_jax.params import params_to_values, with_values
 from muscle_jax.sharding import check_mesh
 from muscle_jax.simulate import DEFAULT_DT, resolve_model
+
+#: The optimisers :func:`fit` knows.
+OPTIMIZERS = ("lbfgs", "adam", "lm")
 
 #: Spread of the extra starts around the first, in unconstrained units (log units for rates and
 #: positive constants: about +-30 %).
@@ -72,10 +81,10 @@ def fit(
     steps: int = 100,
     starts: int = 1,
     seed: int = 0,
-    learning_rate: float = 0.05,
+    learning_rate: float | None = None,
     gtol: float = 1e-9,
     ftol: float = 1e-10,
-    patience: int = 3,
+    patience: int | None = None,
     dt: float = DEFAULT_DT,
     progress: bool | Callable[[int, float], Any] = False,
     checkpoint: str | os.PathLike | None = None,
@@ -89,11 +98,17 @@ def fit(
       params: the starting and fixed constants.
       batches: from :func:`fitting.loss.make_batches`.
       free: names of the constants to fit (element or history constants).
-      optimizer: ``"lbfgs"`` (with a backtracking line search) or ``"adam"`` (cosine-decayed
-        ``learning_rate``).
-      steps: the most optimiser steps.
+      optimizer: ``"lbfgs"`` (with a backtracking line search), ``"adam"`` (cosine-decayed
+        ``learning_rate``, 0.05 unless given) or ``"lm"`` (optimistix's Levenberg-Marquardt on the
+        residuals, :mod:`fitting.least_squares`; takes neither ``learning_rate`` nor
+        ``patience``).
+      steps: the most optimiser steps (for ``"lm"``: trial points, each one evaluation of the
+        residuals and their Jacobian).
       starts: number of starts, the first at ``params``, the others spread around it
         (:data:`START_SPREAD`, drawn with ``seed``); all run together, the best is kept.
+      gtol: stop where the gradient norm in the unconstrained variables falls below it.
+      ftol: stop where the loss changes by less than this fraction of itself over ``patience``
+        (3 unless given) successive steps; for ``"lm"``, the solver's ``rtol = atol = sqrt(ftol)``.
       progress: ``True`` for a progress bar on stderr, or a callable ``(step, best_loss)``.
       checkpoint: a file to which the optimiser state is written after every step (atomically).
       resume: continue from ``checkpoint`` if it holds a checkpoint of this same fit; the result
@@ -114,8 +129,18 @@ def fit(
         raise MuscleJaxError(f"a constant is named twice in {list(free)}")
     if steps < 1 or starts < 1:
         raise MuscleJaxError("steps and starts must be at least 1")
-    if optimizer not in ("lbfgs", "adam"):
-        raise MuscleJaxError(f"unknown optimizer {optimizer!r}; choose 'lbfgs' or 'adam'")
+    if optimizer not in OPTIMIZERS:
+        raise MuscleJaxError(
+            f"unknown optimizer {optimizer!r}; choose " + ", ".join(map(repr, OPTIMIZERS))
+        )
+    if optimizer == "lm":
+        named = (("learning_rate", learning_rate), ("patience", patience))
+        given = [k for k, v in named if v is not None]
+        if given:
+            raise MuscleJaxError(
+                f"optimizer 'lm' takes no {' or '.join(given)}: Levenberg-Marquardt sets its "
+                "own step (trust region) and stops by its rtol/atol test (sqrt(ftol))"
+            )
     if mesh is not None:
         check_mesh(mesh)
     start_values = [params_to_values(params)[n] for n in free]
@@ -133,8 +158,8 @@ def fit(
         batches,
         transform,
         Z,
-        opt=(optimizer, learning_rate, steps),
-        stops=(gtol, ftol, patience),
+        opt=(optimizer, 0.05 if learning_rate is None else learning_rate, steps),
+        stops=(gtol, ftol, 3 if patience is None else patience),
         dt=dt,
         progress=progress,
         checkpoint=None if checkpoint is None else (checkpoint, resume),
@@ -329,59 +354,80 @@ def _run(
     run here, one compiled value-and-gradient call per trial step for every start together. Adam:
     optax's Adam with a cosine-decayed learning rate. Either way a trial step to a NaN or inf loss
     is halved until the loss is finite again; a start for which no halving helps stops at its last
-    good point. ``checkpoint`` is ``(path, resume)`` or ``None``: the loop state is written there
-    after every step, and with ``resume`` a checkpoint of the same fit is continued. ``mesh``
-    (or ``None``) splits every batch's trials across its devices.
+    good point. Levenberg-Marquardt: one compiled optimistix step per trial point for every start
+    together (:mod:`fitting.least_squares`). ``checkpoint`` is ``(path, resume)`` or ``None``: the
+    loop state is written there after every step, and with ``resume`` a checkpoint of the same fit
+    is continued. ``mesh`` (or ``None``) splits every batch's trials across its devices.
     """
     optimizer, learning_rate, steps = opt
     gtol, ftol, patience = stops
+    problem = {
+        "params": params,
+        "batches": list(batches),
+        "model": model,
+        "transform": transform,
+        "dt": dt,
+        "mesh": mesh,
+    }
+    if optimizer == "lm":
+        lm = partial(lm_step, tol=lm_tolerance(ftol), **problem)
+        state0: Any = lm_init(Z, **problem)
 
-    value_and_grad = partial(
-        _value_and_grad,
-        params=params,
-        batches=list(batches),
-        model=model,
-        transform=transform,
-        dt=dt,
-        mesh=mesh,
-    )
-    solver, direction = _solver(optimizer, learning_rate, steps)
-    # scale_by_lbfgs returns the preconditioned gradient; Adam returns the update itself.
-    sign = -1.0 if optimizer == "lbfgs" else 1.0
+        def first():
+            out = lm(Z, state0)
+            return out.f, out.g, out.state
+
+        def advance(loop: _Loop) -> _Loop:
+            return _lm_step(loop, lm, gtol)
+
+    else:
+        value_and_grad = partial(_value_and_grad, **problem)
+        solver, direction = _solver(optimizer, learning_rate, steps)
+        # scale_by_lbfgs returns the preconditioned gradient; Adam returns the update itself.
+        sign = -1.0 if optimizer == "lbfgs" else 1.0
+        state0 = jax.vmap(solver.init)(jnp.asarray(Z))
+
+        def first():
+            f, g = value_and_grad(jnp.asarray(Z))
+            return f, g, state0
+
+        def advance(loop: _Loop) -> _Loop:
+            restart = None
+            if optimizer == "lbfgs":
+                state, restart = _restart_lbfgs(solver, loop)
+                loop = loop._replace(state=state)
+            return _step(loop, value_and_grad, direction, sign, optimizer, stops, restart)
 
     k = Z.shape[0]
-    state0 = jax.vmap(solver.init)(jnp.asarray(Z))
     fingerprint = _fingerprint(model, batches, transform, Z, opt, stops, dt)
     path = Path(checkpoint[0]) if checkpoint else None
     if path is not None and checkpoint[1] and path.exists():
         loop = _load_checkpoint(path, state0, fingerprint)
     else:
-        f, g = (np.asarray(x) for x in value_and_grad(jnp.asarray(Z)))
+        f, g, state = first()
+        f, g = np.asarray(f), np.asarray(g)
         finite = np.isfinite(f) & np.all(np.isfinite(g), axis=1)
         if not np.any(finite):
             raise MuscleJaxError("the loss is not finite at the starting constants")
+        done = ~finite
+        if optimizer == "lm":
+            done |= np.asarray(state.terminated) | (np.linalg.norm(g, axis=1) < gtol)
         loop = _Loop(
             n=0,
             Z=np.asarray(Z, dtype=float),
             f=f,
             g=g,
-            done=~finite,
+            done=done,
             quiet=np.zeros(k, int),
             failed=~finite,
             history=[float(np.min(np.where(finite, f, np.inf)))],
-            state=state0,
+            state=state,
         )
     quiet_bar = progress is not True
     bar = tqdm(total=steps, initial=loop.n, desc="fit", unit="step", leave=False, disable=quiet_bar)
     try:
         while loop.n < steps and not np.all(loop.done):
-            restart = None
-            if optimizer == "lbfgs":
-                state, restart = _restart_lbfgs(solver, loop)
-                loop = loop._replace(state=state)
-            loop = _step(
-                loop, value_and_grad, direction, sign, optimizer, (gtol, ftol, patience), restart
-            )
+            loop = advance(loop)
             if path is not None:
                 _save_checkpoint(path, loop, fingerprint)
             bar.update(1)
@@ -393,17 +439,43 @@ def _run(
     f = np.where(np.isfinite(loop.f), loop.f, np.inf)
     i = int(np.argmin(f))
     small_grad = np.linalg.norm(loop.g[i]) < gtol
-    if small_grad or loop.quiet[i] >= patience:
+    if optimizer == "lm":
+        stopped = bool(np.asarray(loop.state.terminated)[i])
+        failure = (
+            f"{MAX_REJECTIONS} trial points in a row turned the loss NaN or inf or did not "
+            "decrease it enough"
+        )
+    else:
+        stopped = loop.quiet[i] >= patience
+        failure = "the loss turned NaN or inf, or stopped decreasing, and no smaller step recovered"
+    if small_grad or stopped:
         converged, message = True, "converged"
     elif loop.failed[i]:
         converged = False
-        message = (
-            f"stopped at step {loop.n}: the loss turned NaN or inf, or stopped decreasing, and no "
-            "smaller step recovered; the best constants so far are kept"
-        )
+        message = f"stopped at step {loop.n}: {failure}; the best constants so far are kept"
     else:
         converged, message = False, f"stopped after {loop.n} steps without converging"
     return loop.Z[i], loop.history, [float(x) for x in f], converged, loop.n, message
+
+
+def _lm_step(loop: _Loop, lm, gtol) -> _Loop:
+    """One Levenberg-Marquardt trial point of every start that is not done. ``quiet`` counts the
+    trial points rejected since the last accepted one; a start fails after
+    :data:`~fitting.least_squares.MAX_REJECTIONS` of them or a failed linear solve, and stops when
+    optimistix's test holds or the gradient norm falls below ``gtol``."""
+    out = lm(loop.Z, loop.state)
+    active = ~loop.done
+    Z = np.where(active[:, None], np.asarray(out.Z), loop.Z)
+    f = np.where(active, np.asarray(out.f), loop.f)
+    g = np.where(active[:, None], np.asarray(out.g), loop.g)
+    state: LMState = jax.tree_util.tree_map(partial(_keep, active), out.state, loop.state)
+    rejections = np.where(active, np.asarray(out.rejections), loop.quiet)
+    stuck = ~np.asarray(out.ok) | (rejections >= MAX_REJECTIONS)
+    failed = loop.failed | (active & stuck)
+    small_grad = np.linalg.norm(g, axis=1) < gtol
+    done = loop.done | failed | np.asarray(state.terminated) | small_grad
+    history = [*loop.history, float(np.min(np.where(np.isfinite(f), f, np.inf)))]
+    return _Loop(loop.n + 1, Z, f, g, done, rejections, failed, history, state)
 
 
 def _restart_lbfgs(solver, loop: _Loop):

@@ -224,7 +224,13 @@ def build_parser() -> argparse.ArgumentParser:
         + "; ".join(f"{m}: {','.join(f)}" for m, f in sorted(DEFAULT_FREE.items()))
         + ")",
     )
-    fit_cmd.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
+    fit_cmd.add_argument(
+        "--optimizer",
+        choices=("lbfgs", "adam", "lm"),
+        default="lbfgs",
+        help="lbfgs (default; many free constants), adam, or lm: Levenberg-Marquardt on the "
+        "force residuals, for a few free constants (docs/fitting.md)",
+    )
     fit_cmd.add_argument(
         "--steps", type=int, default=100, help="most optimiser steps (%(default)s)"
     )

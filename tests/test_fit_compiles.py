@@ -1,8 +1,10 @@
-"""A second fit of the same shape compiles nothing: not the loss and its gradient, not the final
-evaluation with its Gauss-Newton uncertainty, whatever the start, the data and the trial ids."""
+"""A second fit of the same shape compiles nothing: not the loss and its gradient (L-BFGS), not the
+Levenberg-Marquardt step, not the final evaluation with its Gauss-Newton uncertainty, whatever the
+start, the data and the trial ids."""
 
 import jax
 import numpy as np
+import pytest
 
 import muscle_jax as mj
 from fitting import fit, make_batches
@@ -31,18 +33,20 @@ def _dataset(params, tag, velocities):
     return Dataset("rat GM", 30.0, "simulated in the test", True, {}, trials)
 
 
-def _fit(true, data, factor):
+def _fit(true, data, factor, optimizer):
     start = with_values(true, {n: factor * float(getattr(true.history, n)) for n in FREE})
-    return fit("mh", start, make_batches(data, start), FREE, steps=2, dt=DT)
+    return fit("mh", start, make_batches(data, start), FREE, optimizer=optimizer, steps=2, dt=DT)
 
 
-def test_second_fit_of_the_same_shape_compiles_nothing(default_params):
+@pytest.mark.parametrize("optimizer", ["lbfgs", "lm"])
+def test_second_fit_of_the_same_shape_compiles_nothing(default_params, optimizer):
     true = default_params["mh"]
     first, second = _dataset(true, "a", (-27.0, 8.0)), _dataset(true, "b", (-40.0, 5.0))
-    _fit(true, first, 1.2)
+    _compiles.clear()
+    _fit(true, first, 1.2, optimizer)
     assert _compiles, "the first fit must compile (or the counter counts nothing)"
     _compiles.clear()
-    result = _fit(true, second, 0.7)
+    result = _fit(true, second, 0.7, optimizer)
     assert _compiles == [], f"{len(_compiles)} compilations in the second fit"
     assert set(result.per_trial_rmse_N) == {"b0", "b1"}
     assert np.isfinite(result.loss) and all(np.isfinite(list(result.uncertainty.stderr.values())))

@@ -1,0 +1,204 @@
+"""Levenberg-Marquardt on the weighted force residuals: optimistix's solver, stepped one trial
+point at a time for every start together, so that :func:`fitting.optimize.fit`'s loop keeps its
+progress, step cap, checkpoints and several starts.
+
+The fit minimises ``loss = sum(r**2) / W`` over the weighted residuals ``r(z)``
+(:func:`fitting.loss.residuals`, ``W`` the total weight) in the unconstrained variables ``z``
+(:mod:`fitting.transforms`). ``optimistix.LevenbergMarquardt`` takes the damped Gauss-Newton step
+``dz = -(J^T J + lambda I)^-1 J^T r``, ``J = d r / d z``, with ``lambda`` set by its classical trust
+region (accepting a trial point when the loss falls by at least 1 % of the reduction the linear
+model ``r + J dz`` predicts, shrinking the region by 4 where it does not, a NaN or inf loss
+included), and stops when both ``z`` and ``r`` change little over an accepted step::
+
+    max_i |dz_i| < atol + rtol |z_i|   and   max_k |dr_k| < atol + rtol |r_k|
+
+``J`` is formed once per trial point by forward-mode differentiation (one pass through the
+contractions carrying one tangent per free constant) and kept as a matrix, so that the solver's
+linear solves and predicted reductions are products with it rather than further passes through
+the simulator.
+
+Each step is compiled once per model, free constants, batch shapes, ``dt`` and mesh, as the
+loss and gradient of the other optimisers are: the data, the parameter values, the transform's
+scales and the tolerance are arguments and the trial ids are blanked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import partial
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+
+from fitting.loss import residuals
+from fitting.transforms import Transform
+
+#: Consecutive rejected trial points (each shrinking the trust region by 4, so 4**-15, about the
+#: 30 halvings of the other optimisers' line search) after which a start is given up.
+MAX_REJECTIONS = 15
+
+
+def lm_tolerance(ftol: float) -> float:
+    """The solver's ``rtol`` and ``atol`` for the fit's ``ftol``: ``sqrt(ftol)``.
+
+    ``ftol`` bounds a relative change of the loss, a sum of squares; near the minimum the loss
+    changes with the square of a change of ``z`` or ``r``, so changes of relative size
+    ``sqrt(ftol)`` in them move the loss by about ``ftol`` of itself."""
+    return math.sqrt(ftol)
+
+
+class LMState(NamedTuple):
+    """What the loop carries per start (leading axis: start).
+
+    Attributes:
+      solver: the array leaves of optimistix's solver state, in its own order.
+      terminated: optimistix's stopping test held at the last accepted step.
+    """
+
+    solver: list[Any]
+    terminated: Any
+
+
+class LMStep(NamedTuple):
+    """One solver step of every start (leading axis: start).
+
+    Attributes:
+      Z: the last accepted point, unconstrained.
+      state: the state after the step.
+      f: the loss at ``Z`` (N², or normalised).
+      g: its gradient ``2 J^T r / W`` in ``z``.
+      rejections: trial points rejected since the last accepted one.
+      ok: the damped linear solve succeeded.
+    """
+
+    Z: Any
+    state: LMState
+    f: Any
+    g: Any
+    rejections: Any
+    ok: Any
+
+
+def lm_init(Z, *, params, batches, model, transform: Transform, dt, mesh=None) -> LMState:
+    """The solver state of every start at ``Z`` (nothing evaluated yet: the first
+    :func:`lm_step` evaluates the residuals and Jacobian at ``Z`` and accepts it)."""
+    scales = jnp.asarray(transform.scales, float)
+    static = _static(model, transform, dt, mesh)
+    leaves = _compiled_init(jnp.asarray(Z), scales, params, _anonymous(batches), **static)
+    return LMState(leaves, jnp.zeros(Z.shape[0], bool))
+
+
+def lm_step(
+    Z, state: LMState, *, tol, params, batches, model, transform: Transform, dt, mesh=None
+) -> LMStep:
+    """One Levenberg-Marquardt step of every start: evaluate the residuals and Jacobian at the
+    trial point, accept it or shrink the trust region, and propose the next trial point."""
+    out = _compiled_step(
+        jnp.asarray(Z),
+        list(state.solver),
+        jnp.asarray(transform.scales, float),
+        jnp.asarray(tol, float),
+        params,
+        _anonymous(batches),
+        **_static(model, transform, dt, mesh),
+    )
+    Z_new, leaves, terminated, f, g, rejections, ok = out
+    return LMStep(Z_new, LMState(leaves, terminated), f, g, rejections, ok)
+
+
+def _anonymous(batches):
+    """The batches with their trial ids blanked (static, and unused by the residuals), so that
+    fits on other trials of the same shape reuse the compiled step."""
+    return [dataclasses.replace(b, ids=("",) * len(b.ids)) for b in batches]
+
+
+def _static(model, transform: Transform, dt, mesh) -> dict[str, Any]:
+    return {
+        "model": model,
+        "names": transform.names,
+        "kinds": transform.kinds,
+        "dt": dt,
+        "mesh": mesh,
+    }
+
+
+def _problem(scales, tol, params, batches, *, model, names, kinds, dt, mesh):
+    """The solver and its residual function ``fn(z, None) -> (r, None)`` with ``J`` kept as a
+    matrix (:func:`_with_jacobian_matrix`)."""
+    transform = Transform(names, kinds, tuple(scales))
+
+    def r(z):
+        values = dict(zip(names, transform.to_values(z), strict=True))
+        return residuals(model, params, batches, values, dt=dt, mesh=mesh)
+
+    fn = _with_jacobian_matrix(r)
+    return optx.LevenbergMarquardt(rtol=tol, atol=tol), lambda z, _: (fn(z), None)
+
+
+def _with_jacobian_matrix(r):
+    """``r`` with a forward-mode rule that forms ``J = d r / d z`` in one pass (all tangents of the
+    identity basis together) and applies it as ``J t``: linearising it (as optimistix does) keeps
+    ``J`` itself, so that every product with the Jacobian is a matrix product."""
+
+    @jax.custom_jvp
+    def fn(z):
+        return r(z)
+
+    @fn.defjvp
+    def fn_jvp(primals, tangents):
+        (z,), (t,) = primals, tangents
+        basis = jnp.eye(z.shape[0], dtype=z.dtype)
+        value, J = jax.vmap(lambda e: jax.jvp(r, (z,), (e,)), out_axes=(None, 1))(basis)
+        return value, J @ t
+
+    return fn
+
+
+def _template(solver, fn, z):
+    """A solver state at ``z``, for its structure and its non-array parts (the linearisation's
+    jaxpr), which are rebuilt in every trace rather than carried between steps."""
+    f_struct = jax.eval_shape(lambda y: fn(y, None)[0], z)
+    return solver.init(fn, z, None, {}, f_struct, None, frozenset())
+
+
+_STATIC = ("model", "names", "kinds", "dt", "mesh")
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _compiled_init(Z, scales, params, batches, **static):
+    solver, fn = _problem(scales, 0.0, params, batches, **static)
+
+    def one(z):
+        return jax.tree_util.tree_leaves(eqx.filter(_template(solver, fn, z), eqx.is_array))
+
+    return jax.vmap(one)(Z)
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _compiled_step(Z, leaves, scales, tol, params, batches, **static):
+    solver, fn = _problem(scales, tol, params, batches, **static)
+    total_weight = sum(jnp.sum(b.weights) for b in batches)
+
+    def one(z, state_leaves):
+        dynamic, static_part = eqx.partition(_template(solver, fn, z), eqx.is_array)
+        treedef = jax.tree_util.tree_structure(dynamic)
+        state = eqx.combine(jax.tree_util.tree_unflatten(treedef, state_leaves), static_part)
+        z, state, _ = solver.step(fn, z, None, {}, state, frozenset())
+        terminated, result = solver.terminate(fn, z, None, {}, state, frozenset())
+        r = state.f_info.residual
+        J = state.f_info.jac.as_matrix()
+        return (
+            z,
+            jax.tree_util.tree_leaves(eqx.filter(state, eqx.is_array)),
+            terminated,
+            jnp.sum(r**2) / total_weight,
+            2.0 * (J.T @ r) / total_weight,
+            state.num_steps_since_acceptance,
+            result == optx.RESULTS.successful,
+        )
+
+    return jax.vmap(one)(Z, leaves)
