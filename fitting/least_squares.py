@@ -180,6 +180,9 @@ def _compiled_init(Z, scales, params, batches, **static):
 
 @partial(jax.jit, static_argnames=_STATIC)
 def _compiled_step(Z, leaves, scales, tol, params, batches, **static):
+    """``solver.step`` and ``solver.terminate`` of every start. The loss, its gradient and the
+    rejections are read from the Gauss-Newton state's ``f_info`` (residuals and Jacobian at the
+    last accepted point) and ``num_steps_since_acceptance``, fields of optimistix 0.1."""
     solver, fn = _problem(scales, tol, params, batches, **static)
     total_weight = sum(jnp.sum(b.weights) for b in batches)
 
