@@ -32,6 +32,7 @@ import optax
 from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
+from fitting.gradients import value_and_grad
 from fitting.least_squares import MAX_REJECTIONS, LMState, lm_init, lm_step, lm_tolerance
 from fitting.loss import TrialBatch, force_errors, weighted_loss
 from fitting.transforms import Transform, make_transform
@@ -301,7 +302,9 @@ def _load_checkpoint(path: Path, template_state, fingerprint: str) -> _Loop:
 
 
 def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt, mesh=None):
-    """Loss and gradient at every start's ``z`` (leading axis), compiled once per model, free
+    """Loss and gradient at every start's ``z`` (leading axis), in forward mode for up to
+    :data:`~fitting.gradients.FORWARD_MODE_MAX_FREE` free constants and in reverse mode beyond
+    (:mod:`fitting.gradients`), compiled once per model, free
     constants, batch shapes, ``dt`` and mesh: the parameter values, the data and the transform's
     scales (which come from the start values) are arguments, and the trial ids (static in a
     :class:`~fitting.loss.TrialBatch`, unused by the loss) are blanked, so a second fit of the same
@@ -329,7 +332,7 @@ def _compiled_value_and_grad(Z, scales, *, params, batches, model, names, kinds,
         values = dict(zip(names, transform.to_values(z), strict=True))
         return weighted_loss(model, params, batches, values, dt=dt, mesh=mesh)
 
-    return jax.vmap(jax.value_and_grad(loss_fn))(Z)
+    return jax.vmap(value_and_grad(loss_fn, len(names)))(Z)
 
 
 @functools.lru_cache(maxsize=16)

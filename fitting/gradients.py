@@ -1,0 +1,72 @@
+"""Value and gradient of a loss of a few free constants, in forward or reverse mode.
+
+For a loss ``L(z)`` of ``p`` free variables, reverse mode (``jax.value_and_grad``) runs the
+simulation forward, then backward through the scan: the backward pass recomputes every
+rematerialised chunk of CE steps and transposes it, so the gradient costs several forward passes
+whatever ``p`` is. Forward mode carries the ``p`` tangents ``dz = e_1 ... e_p`` along with the
+simulation (``jax.jvp``, mapped over the unit vectors): one pass, no backward sweep and nothing
+stored, each tangent adding a fraction of a forward pass. The gradient is the same,
+``dL/dz_i = jvp(L, z, e_i)``.
+
+With few free constants forward mode is the cheaper. Value and gradient over 16 isokinetic
+contractions of 0.35 s at dt 0.1 ms, as multiples of the loss value alone, measured on the
+development machine's 2 cores (one JAX device, minimum of 7 calls, docs/numerics.md, "Gradient
+modes"):
+
+=====  ==========  =======  =======
+model  free        reverse  forward
+=====  ==========  =======  =======
+H      4 (F_v)     6.0-12   1.4-1.8
+MH     2 (T_ec,co) 5.4-8    2.4
+ED     5 (A-D, xi) 6.7-7.3  6-10
+=====  ==========  =======  =======
+
+so ``mode="auto"`` takes forward mode up to :data:`FORWARD_MODE_MAX_FREE` free variables and
+reverse mode beyond.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from muscle_jax.errors import MuscleJaxError
+
+#: Most free variables for which ``mode="auto"`` differentiates in forward mode. With 5 or more
+#: (the ED fit's A, B, C, D, xi_ec) forward mode cost 6-10 forward passes here, no less than
+#: reverse mode.
+FORWARD_MODE_MAX_FREE = 4
+#: The modes :func:`value_and_grad` accepts.
+MODES = ("auto", "forward", "reverse")
+
+
+def gradient_mode(mode: str, n_free: int) -> str:
+    """``"forward"`` or ``"reverse"``: ``mode`` itself, or for ``"auto"`` the cheaper one for
+    ``n_free`` free variables."""
+    if mode not in MODES:
+        raise MuscleJaxError(f"unknown gradient mode {mode!r}; choose one of {list(MODES)}")
+    if mode == "auto":
+        return "forward" if n_free <= FORWARD_MODE_MAX_FREE else "reverse"
+    return mode
+
+
+def value_and_grad(
+    f: Callable[[jnp.ndarray], jnp.ndarray], n_free: int, mode: str = "auto"
+) -> Callable[[jnp.ndarray], tuple[jnp.ndarray, jnp.ndarray]]:
+    """``z -> (f(z), grad f(z))`` for a scalar ``f`` of a vector ``z`` of ``n_free`` variables.
+
+    ``mode``: ``"reverse"`` (``jax.value_and_grad``), ``"forward"`` (one ``jax.jvp`` per unit
+    vector, all in one mapped pass) or ``"auto"`` (:func:`gradient_mode`). Both give the same
+    gradient to rounding.
+    """
+    if gradient_mode(mode, n_free) == "reverse":
+        return jax.value_and_grad(f)
+
+    def forward(z):
+        basis = jnp.eye(n_free, dtype=jnp.result_type(z))
+        values, slopes = jax.vmap(lambda dz: jax.jvp(f, (z,), (dz,)))(basis)
+        return values[0], slopes
+
+    return forward

@@ -1,0 +1,87 @@
+"""Forward- and reverse-mode value and gradient of the fitting loss agree, and with central
+finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import muscle_jax as mj
+from fitting import make_batches, make_transform, weighted_loss
+from fitting.gradients import FORWARD_MODE_MAX_FREE, gradient_mode, value_and_grad
+from muscle_jax.datasets import Dataset, Trial
+from muscle_jax.params import params_to_values, with_values
+
+#: Short ramps at a coarse step: the test is about derivatives, not accuracy.
+RAMPS = (mj.Ramp(-27.0, duration=0.05, after=0.03), mj.Ramp(8.0, duration=0.05, after=0.03))
+DT = 5e-4
+CASES = {
+    "h": ("fv_k", "fv_vmax", "fv_c_ec", "fv_b_ec"),
+    "mh": ("T_ec", "T_co"),
+    "ed": ("A", "B", "C", "D", "xi_ec"),
+}
+
+
+def _loss(model, default_params):
+    """A loss in unconstrained variables over two noisy ramps, and a start away from the truth."""
+    true = default_params[model]
+    protocols = [mj.isokinetic(r, t_end=RAMPS[0].t_end) for r in RAMPS]
+    force = np.asarray(mj.sweep(model, true, mj.stack(protocols), dt=DT).F)
+    force = force + np.random.default_rng(1).normal(0.0, 0.02, force.shape)
+    trials = tuple(
+        Trial(f"t{i}", None, p, f, {"kind": "isokinetic"})
+        for i, (p, f) in enumerate(zip(protocols, force, strict=True))
+    )
+    data = Dataset("rat GM", 30.0, "simulated in the test", True, {}, trials)
+    names = CASES[model]
+    start = [1.2 * params_to_values(true)[n] for n in names]
+    params = with_values(true, dict(zip(names, start, strict=True)))
+    batches = make_batches(data, params)
+    tr = make_transform(names, start)
+
+    def loss(z):
+        values = dict(zip(names, tr.to_values(z), strict=True))
+        return weighted_loss(model, params, batches, values, dt=DT)
+
+    return loss, jnp.asarray(tr.to_z(start))
+
+
+@pytest.mark.parametrize("model", sorted(CASES))
+def test_forward_and_reverse_mode_agree_with_each_other_and_finite_differences(
+    model, default_params
+):
+    loss, z = _loss(model, default_params)
+    n = z.shape[0]
+    f_rev, g_rev = jax.jit(value_and_grad(loss, n, "reverse"))(z)
+    f_fwd, g_fwd = jax.jit(value_and_grad(loss, n, "forward"))(z)
+    assert float(f_fwd) == pytest.approx(float(f_rev), rel=1e-14)
+    np.testing.assert_allclose(np.asarray(g_fwd), np.asarray(g_rev), rtol=1e-9, atol=0)
+    value = jax.jit(loss)
+    for i in range(n):
+        h = 1e-5
+        e = jnp.zeros_like(z).at[i].set(h)
+        fd = (float(value(z + e)) - float(value(z - e))) / (2 * h)
+        assert float(g_fwd[i]) == pytest.approx(fd, rel=1e-4), CASES[model][i]
+
+
+def test_forward_mode_maps_over_starts(default_params):
+    loss, z = _loss("mh", default_params)
+    Z = jnp.stack([z, z + 0.1])
+    f, g = jax.vmap(value_and_grad(loss, 2, "forward"))(Z)
+    for k in range(2):
+        f_k, g_k = jax.value_and_grad(loss)(Z[k])
+        assert float(f[k]) == pytest.approx(float(f_k), rel=1e-14)
+        np.testing.assert_allclose(np.asarray(g[k]), np.asarray(g_k), rtol=1e-9)
+
+
+def test_auto_mode_takes_forward_mode_for_few_free_constants():
+    assert gradient_mode("auto", 1) == "forward"
+    assert gradient_mode("auto", FORWARD_MODE_MAX_FREE) == "forward"
+    assert gradient_mode("auto", FORWARD_MODE_MAX_FREE + 1) == "reverse"
+    assert gradient_mode("reverse", 1) == "reverse"
+    assert gradient_mode("forward", 9) == "forward"
+
+
+def test_an_unknown_mode_is_refused():
+    with pytest.raises(mj.MuscleJaxError, match="unknown gradient mode 'backward'"):
+        gradient_mode("backward", 2)
