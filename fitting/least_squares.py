@@ -37,8 +37,8 @@ import optimistix as optx
 from fitting.loss import residuals
 from fitting.transforms import Transform
 
-#: Consecutive rejected trial points (each shrinking the trust region by 4, so 4**-15, about the
-#: 30 halvings of the other optimisers' line search) after which a start is given up.
+#: Consecutive rejected trial points (each shrinking the trust region by 4, so by 4**15 = 2**30,
+#: as the 30 halvings of the other optimisers' line search) after which a start is given up.
 MAX_REJECTIONS = 15
 
 
