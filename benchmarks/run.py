@@ -4,13 +4,16 @@ Forward throughput and gradient cost of muscle_jax, and the same work done by th
 written in NumPy and integrated by LSODA, by OpenSim's Millard muscle (if installed) and by a
 finite-difference least-squares fit of a NumPy ED model.
 
-    python benchmarks/run.py [--quick] [--json] [--out FILE]
+    python benchmarks/run.py [--quick] [--json] [--out FILE] [--cores N]
 
 Prints Markdown tables (``--json``: the JSON document instead) and writes the JSON document to
 ``FILE`` (default ``benchmarks/results.json``). Every timing is taken after compilation, with
 ``jax.block_until_ready``, as the minimum and median of repeats; compile time is reported on its
 own. Ratios are taken from the minimum times. ``--quick`` times fewer repeats and leaves out the
-larger fit (listed under ``skipped``). What each figure means: benchmarks/README.md.
+larger fit (listed under ``skipped``). The CPU runs as one JAX device per core (``--cores``,
+default every core: :func:`muscle_jax.use_cpu_cores`) and muscle_jax's batches are split across
+them, as the ``muscle-jax`` command does; the forward, gradient and baseline figures are also
+taken on one device. What each figure means: benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import numpy as np
 
 import fitting
 import muscle_jax as mj
+from fitting.gradients import gradient_mode, value_and_grad
 from fitting.optimize import evaluate
 from muscle_jax.datasets import Dataset, Trial, load_dataset, select_trials, subject_muscle
 from muscle_jax.files import write_text_atomic
@@ -138,19 +142,28 @@ def ce_steps(protocol: mj.Protocol) -> int:
 # --- muscle_jax --------------------------------------------------------------------------------
 
 
-def _forward_force(model: str, params: mj.Params, protocols: mj.Protocol):
-    """MTC force (N) of a batch of protocols, ``(contractions, samples)``."""
-    return mj.sweep(model, params, protocols).F
+def _forward_force(model: str, mesh, params: mj.Params, protocols: mj.Protocol):
+    """MTC force (N) of a batch of protocols, ``(contractions, samples)``, split across
+    ``mesh``'s devices (None: one device)."""
+    return mj.sweep(model, params, protocols, mesh=mesh).F
 
 
-def bench_forward(budget_s: float) -> dict:
-    """Forward throughput of every model and batch: seconds per batch, compile seconds,
-    contractions/s and CE steps/s, the parameters passed as arguments (as ``mj.sweep`` and the
-    fitting loss trace them); and, at :data:`FOLDED_BATCHES`, the seconds per batch with the
-    parameters closed over as compile-time constants instead."""
+def bench_forward(budget_s: float, mesh) -> dict:
+    """Forward throughput of every model and batch, the batch split across ``mesh``'s devices:
+    seconds per batch, compile seconds, contractions/s and CE steps/s, the parameters passed as
+    arguments (as ``mj.sweep`` and the fitting loss trace them); the seconds per batch on one
+    device (``forward_one_device_s``, when ``mesh`` has several); and, at
+    :data:`FOLDED_BATCHES`, the seconds per batch with the parameters closed over as compile-time
+    constants instead."""
     out: dict[str, dict] = {
         k: {m: {} for m in MODELS}
-        for k in ("forward_s", "forward_median_s", "forward_compile_s", "forward_repeats")
+        for k in (
+            "forward_s",
+            "forward_median_s",
+            "forward_compile_s",
+            "forward_repeats",
+            "forward_one_device_s",
+        )
     }
     out |= {
         k: {m: {} for m in MODELS}
@@ -162,7 +175,7 @@ def bench_forward(budget_s: float) -> dict:
         batch = mj.stack(protocols)
         for model in MODELS:
             params = mj.load_params(None, model=model)
-            compiled, compile_s = compile_aot(partial(_forward_force, model), params, batch)
+            compiled, compile_s = compile_aot(partial(_forward_force, model, mesh), params, batch)
             stats = repeat(partial(compiled, params, batch), budget_s)
             key = str(n)
             out["forward_s"][model][key] = stats["min_s"]
@@ -172,8 +185,13 @@ def bench_forward(budget_s: float) -> dict:
             out["contractions_per_s"][model][key] = n / stats["min_s"]
             out["ce_steps_per_s"][model][key] = n * steps / stats["min_s"]
             log(f"forward {model} batch {n}: {stats['min_s']:.4g} s (compile {compile_s:.2f} s)")
+            if mesh is not None:
+                one, _ = compile_aot(partial(_forward_force, model, None), params, batch)
+                single = repeat(partial(one, params, batch), budget_s)["min_s"]
+                out["forward_one_device_s"][model][key] = single
+                log(f"forward {model} batch {n}, one device: {single:.4g} s")
             if n in FOLDED_BATCHES:
-                folded, _ = compile_aot(partial(_forward_force, model, params), batch)
+                folded, _ = compile_aot(partial(_forward_force, model, mesh, params), batch)
                 out["forward_params_folded_s"][model][key] = repeat(
                     partial(folded, batch), budget_s
                 )["min_s"]
@@ -201,34 +219,54 @@ def gradient_dataset(n: int) -> Dataset:
     )
 
 
-def _loss(model: str, params: mj.Params, values: dict, batches: list) -> jax.Array:
-    """The fitting loss (N²) with the free constants ``values``."""
-    return fitting.weighted_loss(model, params, batches, values)
+def _loss(model: str, params: mj.Params, mesh, x: jax.Array, batches: list) -> jax.Array:
+    """The fitting loss (N²) with the free constants :data:`FREE` at the values ``x``, the batch
+    split across ``mesh``'s devices (None: one device)."""
+    values = dict(zip(FREE[model], x, strict=True))
+    return fitting.weighted_loss(model, params, batches, values, mesh=mesh)
 
 
-def bench_gradient(budget_s: float) -> dict:
+def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float, mesh, mode):
+    """Loss value and value-and-gradient times of one model in gradient ``mode``
+    (:mod:`fitting.gradients`), and their ratio."""
+    x = jax.numpy.asarray([params_to_values(params)[name] for name in FREE[model]])
+    f_value, compile_value = compile_aot(partial(_loss, model, params, mesh), x, batches)
+    vg = value_and_grad(lambda y: _loss(model, params, mesh, y, batches), len(x), mode)
+    f_grad, compile_grad = compile_aot(vg, x)
+    forward = repeat(partial(f_value, x, batches), budget_s)
+    both = repeat(partial(f_grad, x), budget_s)
+    return {
+        "mode": gradient_mode(mode, len(x)),
+        "loss_s": forward,
+        "value_and_grad_s": both,
+        "compile_loss_s": compile_value,
+        "compile_value_and_grad_s": compile_grad,
+        "ratio": both["min_s"] / forward["min_s"],
+    }
+
+
+def bench_gradient(budget_s: float, mesh) -> dict:
     """Value and gradient of the fitting loss over a batch of contractions, against the loss
-    value alone (the forward simulation plus the loss), per model."""
+    value alone (the forward simulation plus the loss), per model, in the mode ``fitting.fit``
+    takes (``auto``: forward mode for up to 4 free constants): the batch split across ``mesh``'s
+    devices, on one device (``one_device``, when ``mesh`` has several), and in reverse mode on
+    one device (``reverse_one_device``, where ``auto`` takes forward mode)."""
     dataset = gradient_dataset(GRADIENT_BATCH)
     out: dict[str, Any] = {"batch": GRADIENT_BATCH, "models": {}}
     for model in MODELS:
         params = mj.load_params(None, model=model)
         batches = fitting.make_batches(dataset, params)
-        values = {name: params_to_values(params)[name] for name in FREE[model]}
-        loss = partial(_loss, model, params)
-        f_value, compile_value = compile_aot(loss, values, batches)
-        f_grad, compile_grad = compile_aot(jax.value_and_grad(loss), values, batches)
-        forward = repeat(partial(f_value, values, batches), budget_s)
-        both = repeat(partial(f_grad, values, batches), budget_s)
-        out["models"][model] = {
-            "free": list(FREE[model]),
-            "loss_s": forward,
-            "value_and_grad_s": both,
-            "compile_loss_s": compile_value,
-            "compile_value_and_grad_s": compile_grad,
-            "ratio": both["min_s"] / forward["min_s"],
-        }
-        log(f"gradient {model}: {out['models'][model]['ratio']:.2f} x the forward time")
+        cost = _gradient_cost(model, params, batches, budget_s, mesh, "auto")
+        out["models"][model] = entry = {"free": list(FREE[model]), **cost}
+        log(f"gradient {model} ({cost['mode']} mode): {cost['ratio']:.2f} x the forward time")
+        if mesh is not None:
+            entry["one_device"] = _gradient_cost(model, params, batches, budget_s, None, "auto")
+            log(f"gradient {model}, one device: {entry['one_device']['ratio']:.2f} x")
+        if cost["mode"] != "reverse":
+            entry["reverse_one_device"] = _gradient_cost(
+                model, params, batches, budget_s, None, "reverse"
+            )
+            log(f"gradient {model}, reverse mode: {entry['reverse_one_device']['ratio']:.2f} x")
     return out
 
 
@@ -297,11 +335,19 @@ def bench_scipy(budget_s: float, forward: dict) -> dict:
             "repeats": stats["repeats"],
             "contractions_per_s": cps,
             "speedup": forward["contractions_per_s"][model][str(COMPARE_BATCH)] / cps,
+            **_one_device_speedup(forward, model, cps),
             "max_force_difference_by_dt_s": worst,
         }
         largest = worst[f"{DEFAULT_DT:g}"]["N"]
         log(f"scipy {model}: {cps:.1f} contractions/s, max |dF| {largest:.4f} N")
     return out
+
+
+def _one_device_speedup(forward: dict, model: str, baseline_cps: float) -> dict:
+    """``{"speedup_one_device": ...}``: muscle_jax on one device at :data:`COMPARE_BATCH` over
+    the baseline's contractions/s, where the forward figures include one device."""
+    single = forward["forward_one_device_s"][model].get(str(COMPARE_BATCH))
+    return {} if single is None else {"speedup_one_device": COMPARE_BATCH / single / baseline_cps}
 
 
 def bench_opensim(budget_s: float, forward: dict) -> dict:
@@ -342,6 +388,7 @@ def bench_opensim(budget_s: float, forward: dict) -> dict:
             "repeats": stats["repeats"],
             "contractions_per_s": cps,
             "speedup": jax_cps / cps,
+            **_one_device_speedup(forward, "h", cps),
         }
         log(f"opensim {key}: {cps:.1f} contractions/s")
     return out
@@ -362,25 +409,21 @@ def _fit_trials(dataset: Dataset, start: mj.Params) -> list[baseline_fit.FitTria
     ]
 
 
-def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock) -> dict:
-    """The ED fit of ``FREE["ed"]`` from :data:`FIT_START` on ``trial_ids`` of the reference set:
-    ``fitting.fit`` (L-BFGS through the simulator) against ``least_squares`` on the NumPy model.
-
-    ``fitting.fit``'s time after compilation is each call's wall time less the compile time JAX
-    reports during it (:class:`CompileClock`), over ``repeats`` calls after the first.
-    """
-    dataset = select_trials(load_dataset(DATA), trial_ids)
+def _jax_fit(optimizer: str, batches, repeats: int, clock: CompileClock, mesh) -> dict:
+    """``fitting.fit`` of the ED constants with ``optimizer``: its time after compilation (each
+    call's wall time less the compile time JAX reports during it, :class:`CompileClock`, over
+    ``repeats`` calls after the first), the first call, the result."""
     start = mj.load_params(FIT_START, model="ed")
     free = FREE["ed"]
-    batches = fitting.make_batches(dataset, start)
     calls = []
     for _ in range(1 + repeats):
         compiled_before, t0 = clock.seconds, time.perf_counter()
-        result = fitting.fit("ed", start, batches, free)
+        result = fitting.fit("ed", start, batches, free, optimizer=optimizer, mesh=mesh)
         calls.append((time.perf_counter() - t0, clock.seconds - compiled_before))
     warm = [wall - compile_s for wall, compile_s in calls[1:]]
     final = repeat(partial(evaluate, "ed", result.params, batches, free), 0.0)
-    jax_fit = {
+    out = {
+        "optimizer": optimizer,
         "min_s": min(warm),
         "median_s": statistics.median(warm),
         "repeats": repeats,
@@ -392,7 +435,20 @@ def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock) -> di
         "loss_N2": result.loss,
         "values": result.values,
     }
-    log(f"fit jax: {jax_fit['min_s']:.2f} s after compilation, loss {result.loss:.6g} N^2")
+    log(f"fit {optimizer}: {out['min_s']:.2f} s after compilation, loss {result.loss:.10g} N^2")
+    return out
+
+
+def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock, mesh) -> dict:
+    """The ED fit of ``FREE["ed"]`` from :data:`FIT_START` on ``trial_ids`` of the reference set:
+    ``fitting.fit`` (Levenberg-Marquardt, ``jax``, and L-BFGS, ``jax_lbfgs``, with derivatives
+    through the simulator) against ``least_squares`` on the NumPy model."""
+    dataset = select_trials(load_dataset(DATA), trial_ids)
+    start = mj.load_params(FIT_START, model="ed")
+    free = FREE["ed"]
+    batches = fitting.make_batches(dataset, start)
+    jax_fit = _jax_fit("lm", batches, repeats, clock, mesh)
+    lbfgs_fit = _jax_fit("lbfgs", batches, repeats, clock, mesh)
     trials = _fit_trials(dataset, start)
     start_values = [params_to_values(start)[n] for n in free]
     runs = [baseline_fit.fit_scipy(trials, free, start_values) for _ in range(repeats)]
@@ -404,7 +460,7 @@ def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock) -> di
         "repeats": repeats,
         "method": "least_squares trf, 2-point finite-difference Jacobian, x_scale = |start|",
     }
-    log(f"fit scipy: {scipy_fit['min_s']:.2f} s, loss {scipy_fit['loss_N2']:.6g} N^2")
+    log(f"fit scipy: {scipy_fit['min_s']:.2f} s, loss {scipy_fit['loss_N2']:.10g} N^2")
     jax_errors = fitting.loss.force_errors("ed", start, batches, {})
     numpy_errors = baseline_fit.residuals(trials, free, np.asarray(start_values))
     jax_in_order = np.concatenate([jax_errors[t.id] for t in dataset.trials])
@@ -414,9 +470,11 @@ def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock) -> di
         "start": FIT_START,
         "free": list(free),
         "jax": jax_fit,
+        "jax_lbfgs": lbfgs_fit,
         "scipy": scipy_fit,
         "speedup": scipy_fit["min_s"] / jax_fit["min_s"],
         "speedup_first_call": scipy_fit["min_s"] / jax_fit["first_call"]["wall_s"],
+        "speedup_lbfgs": scipy_fit["min_s"] / lbfgs_fit["min_s"],
         "numpy_ed_vs_jax_max_force_difference_N": float(
             np.max(np.abs(jax_in_order - numpy_errors))
         ),
@@ -441,6 +499,7 @@ def machine() -> dict:
         "cpu_count": os.cpu_count(),
         "processor": processor,
         "jax_device": str(jax.devices()[0]),
+        "jax_devices": len(jax.devices()),
     }
 
 
@@ -471,8 +530,14 @@ def tables(r: dict) -> str:
     cps = r["contractions_per_s"]
     opensim = r["opensim"]
     fit = r["fit"]
+    single = r["forward_one_device_s"]
     summary = [
-        _row(f"forward, contractions/s at batch {n} ({m})", f"{cps[m][n]:,.0f}") for m in MODELS
+        _row(
+            f"forward, batch {n} ({m}): s, contractions/s",
+            f"{r['forward_s'][m][n]:.4f}, {cps[m][n]:,.0f}"
+            + (f" (one device: {single[m][n]:.4f} s)" if n in single[m] else ""),
+        )
+        for m in MODELS
     ]
     summary += [
         _row(f"value and gradient / forward, batch {GRADIENT_BATCH} ({m})", f"{v:.2f}")
@@ -492,14 +557,23 @@ def tables(r: dict) -> str:
     else:
         for k, v in r["speedup_vs_opensim"].items():
             summary.append(_row(f"speed-up over OpenSim Millard ({k}, H at batch {n})", f"{v:.1f}"))
-    summary.append(_row("ED fit speed-up over SciPy least_squares", f"{fit['speedup']:.2f}"))
     summary.append(
         _row(
-            "ED fit final loss, JAX / SciPy (N²)",
-            f"{fit['jax']['loss_N2']:.6g} / {fit['scipy']['loss_N2']:.6g}",
+            "ED fit speed-up over SciPy least_squares, lm (lbfgs)",
+            f"{fit['speedup']:.2f} ({fit['speedup_lbfgs']:.2f})",
         )
     )
-    lines = [f"Benchmarks ({r['mode']} run, {r['date']}, {r['runtime_s']:.0f} s)", ""]
+    summary.append(
+        _row(
+            "ED fit final loss, lm / lbfgs / SciPy (N²)",
+            f"{fit['jax']['loss_N2']:.10g} / {fit['jax_lbfgs']['loss_N2']:.10g} / "
+            f"{fit['scipy']['loss_N2']:.10g}",
+        )
+    )
+    lines = [
+        f"Benchmarks ({r['mode']} run, {r['date']}, {r['runtime_s']:.0f} s; {r['batch_split']})",
+        "",
+    ]
     lines += _table(("figure", "value"), summary)
 
     lines += [
@@ -519,6 +593,7 @@ def tables(r: dict) -> str:
                     f"{r['forward_compile_s'][m][b]:.2f}",
                     f"{cps[m][b]:,.0f}",
                     f"{r['ce_steps_per_s'][m][b]:.3g}",
+                    f"{single[m][b]:.4g}" if b in single[m] else "-",
                 )
             )
     header = (
@@ -529,6 +604,7 @@ def tables(r: dict) -> str:
         "compile (s)",
         "contractions/s",
         "CE steps/s",
+        "one device, min (s)",
     )
     lines += _table(header, rows)
 
@@ -548,11 +624,13 @@ def tables(r: dict) -> str:
     rows = [
         _row(
             m,
-            ", ".join(d["free"]),
+            f"{', '.join(d['free'])} ({d['mode']} mode)",
             f"{d['loss_s']['min_s']:.4g} / {d['loss_s']['median_s']:.4g}",
             f"{d['value_and_grad_s']['min_s']:.4g} / {d['value_and_grad_s']['median_s']:.4g}",
             f"{d['ratio']:.2f}",
             f"{d['compile_loss_s']:.2f} / {d['compile_value_and_grad_s']:.2f}",
+            f"{d['one_device']['ratio']:.2f}" if "one_device" in d else "-",
+            f"{d['reverse_one_device']['ratio']:.2f}" if "reverse_one_device" in d else "-",
         )
         for m, d in g["models"].items()
     ]
@@ -563,6 +641,8 @@ def tables(r: dict) -> str:
         "value and gradient min / median (s)",
         "ratio",
         "compile loss / v&g (s)",
+        "ratio, one device",
+        "reverse mode, one device",
     )
     lines += _table(header, rows)
 
@@ -581,6 +661,7 @@ def tables(r: dict) -> str:
                 f"{d['contractions_per_s']:.1f}",
                 f"{cps[m][n]:,.0f}",
                 f"{d['speedup']:.1f}",
+                f"{d['speedup_one_device']:.1f}" if "speedup_one_device" in d else "-",
                 f"{coarse['N']:.4f} ({coarse['pct_Fo']:.3f} %), {coarse['protocol']}, "
                 f"t = {coarse['time_s']} s",
                 f"{fine['N']:.4f} ({fine['pct_Fo']:.3f} %)",
@@ -592,6 +673,7 @@ def tables(r: dict) -> str:
         "SciPy contractions/s",
         f"muscle_jax contractions/s (batch {n})",
         "speed-up",
+        "speed-up, one device",
         "max abs(dF), dt 0.1 ms: N (% F_o), where",
         f"same, dt {FINE_DT * 1e6:g} µs",
     )
@@ -613,11 +695,17 @@ def tables(r: dict) -> str:
                     f"{per['min_s'] * 1e3:.1f} / {per['median_s'] * 1e3:.1f}",
                     f"{d['contractions_per_s']:.1f}",
                     f"{d['speedup']:.1f}",
+                    f"{d['speedup_one_device']:.1f}" if "speedup_one_device" in d else "-",
                 )
             )
-        lines += _table(
-            ("OpenSim run", "ms/contraction min / median", "contractions/s", "speed-up"), rows
+        header = (
+            "OpenSim run",
+            "ms/contraction min / median",
+            "contractions/s",
+            "speed-up",
+            "speed-up, one device",
         )
+        lines += _table(header, rows)
     else:
         lines += [f"OpenSim baseline: not run ({opensim['reason']})", ""]
 
@@ -631,23 +719,31 @@ def tables(r: dict) -> str:
             f"{f['numpy_ed_vs_jax_max_force_difference_N']:.1e} N",
             "",
         ]
-        j, sp = f["jax"], f["scipy"]
+        sp = f["scipy"]
+        labels = {
+            "jax": "fitting.fit, lm (Levenberg-Marquardt, forward-mode Jacobian)",
+            "jax_lbfgs": "fitting.fit, lbfgs (L-BFGS, gradient through the simulator)",
+        }
         rows = [
             _row(
-                "fitting.fit (L-BFGS, gradients through the simulator)",
+                label,
                 f"{j['min_s']:.2f} / {j['median_s']:.2f}",
                 f"{j['compile_s_per_call']:.2f} (first call {j['first_call']['compile_s']:.2f})",
                 f"{j['first_call']['wall_s']:.2f}",
-                f"{j['loss_N2']:.8g}",
+                f"{j['loss_N2']:.10g}",
                 f"{j['steps']} steps, final evaluation and uncertainty "
                 f"{j['final_evaluation_and_uncertainty_s']:.2f} s",
-            ),
+            )
+            for key, label in labels.items()
+            for j in [f[key]]
+        ]
+        rows += [
             _row(
                 "least_squares (trf, finite differences), NumPy ED",
                 f"{sp['min_s']:.2f} / {sp['median_s']:.2f}",
                 "-",
                 "-",
-                f"{sp['loss_N2']:.8g}",
+                f"{sp['loss_N2']:.10g}",
                 f"{sp['model_evaluations']} evaluations",
             ),
         ]
@@ -660,7 +756,11 @@ def tables(r: dict) -> str:
             "work",
         )
         lines += _table(header, rows)
-        lines += [f"speed-up {f['speedup']:.2f} (first call: {f['speedup_first_call']:.2f})", ""]
+        lines += [
+            f"speed-up, lm: {f['speedup']:.2f} (first call: {f['speedup_first_call']:.2f}); "
+            f"lbfgs: {f['speedup_lbfgs']:.2f}",
+            "",
+        ]
     if r["skipped"]:
         lines += ["Skipped: " + "; ".join(r["skipped"]), ""]
     if r["notes"]:
@@ -674,8 +774,10 @@ def tables(r: dict) -> str:
 
 
 def run(quick: bool) -> dict:
-    """Every benchmark; the JSON document."""
+    """Every benchmark, muscle_jax's batches split across all of JAX's devices; the JSON
+    document."""
     t0 = time.perf_counter()
+    mesh = mj.batch_mesh() if len(jax.devices()) > 1 else None
     clock = CompileClock()
     budget, fit_repeats = (0.3, 2) if quick else (2.0, 3)
     results: dict[str, Any] = {
@@ -690,8 +792,13 @@ def run(quick: bool) -> dict:
         "skipped": [],
         "notes": [],
     }
-    results |= bench_forward(budget)
-    gradient = bench_gradient(budget)
+    results["batch_split"] = (
+        f"muscle_jax's batches split across {len(jax.devices())} devices (muscle_jax.batch_mesh)"
+        if mesh is not None
+        else "muscle_jax's batches on one device"
+    )
+    results |= bench_forward(budget, mesh)
+    gradient = bench_gradient(budget, mesh)
     results["grad_over_forward"] = {m: d["ratio"] for m, d in gradient["models"].items()}
     results["gradient"] = gradient
     scipy = bench_scipy(budget, results)
@@ -710,9 +817,13 @@ def run(quick: bool) -> dict:
         else opensim["reason"]
     )
     results["opensim"] = opensim
-    fit = bench_fit(FIT_TRIALS, fit_repeats, clock)
+    fit = bench_fit(FIT_TRIALS, fit_repeats, clock, mesh)
     results["fit_speedup_vs_scipy"] = fit["speedup"]
-    results["fit_loss"] = {"jax": fit["jax"]["loss_N2"], "scipy": fit["scipy"]["loss_N2"]}
+    results["fit_loss"] = {
+        "jax": fit["jax"]["loss_N2"],
+        "jax_lbfgs": fit["jax_lbfgs"]["loss_N2"],
+        "scipy": fit["scipy"]["loss_N2"],
+    }
     results["fit"] = fit
     dataset = load_dataset(DATA)
     large = [t.id for t in dataset.trials if t.subject in LARGE_FIT_SUBJECTS]
@@ -727,7 +838,7 @@ def run(quick: bool) -> dict:
             "as in the full run, without a cap on evaluations, as it finishes in seconds"
         )
     else:
-        results["fit_large"] = bench_fit(large, 2, clock)
+        results["fit_large"] = bench_fit(large, 2, clock, mesh)
     results["runtime_s"] = time.perf_counter() - t0
     return results
 
@@ -742,7 +853,14 @@ def main() -> None:
         default=ROOT / "benchmarks" / "results.json",
         help="where the JSON goes (default benchmarks/results.json)",
     )
+    parser.add_argument(
+        "--cores",
+        type=int,
+        default=None,
+        help="JAX CPU devices, one per core (default: every core this process may use)",
+    )
     args = parser.parse_args()
+    mj.use_cpu_cores(args.cores)
     results = run(args.quick)
     document = json.dumps(results, indent=2, allow_nan=False) + "\n"
     write_text_atomic(args.out, document)
