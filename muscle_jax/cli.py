@@ -58,7 +58,13 @@ from muscle_jax.params import DEFAULT_SETS, load_params, params_document
 from muscle_jax.plotting import plot_fit, plot_sweep, plot_trace, save_figure
 from muscle_jax.protocols import Ramp
 from muscle_jax.report import FIGURES, build_report, error_table_text
-from muscle_jax.sharding import batch_mesh, gather, use_cpu_cores
+from muscle_jax.sharding import (
+    MIN_CONTRACTIONS_PER_DEVICE,
+    batch_mesh,
+    gather,
+    split_mesh,
+    use_cpu_cores,
+)
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.sweep import SweepRow, isokinetic_sweep
 
@@ -113,8 +119,9 @@ def _add_cores(parser: argparse.ArgumentParser) -> None:
         type=int,
         metavar="N",
         help="CPU cores to split the batch across, one JAX device each (default: every core "
-        "this process may use; ignored on a GPU, and where XLA_FLAGS already sets "
-        "--xla_force_host_platform_device_count)",
+        "this process may use, for batches that give each at least "
+        f"{MIN_CONTRACTIONS_PER_DEVICE} contractions; where XLA_FLAGS sets "
+        "--xla_force_host_platform_device_count, its devices)",
     )
 
 
@@ -482,27 +489,31 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _mesh(args: argparse.Namespace) -> Mesh | None:
-    """A mesh over every device after ``--cores`` (:func:`muscle_jax.use_cpu_cores`), or None
-    where JAX has one device.
+def _mesh(args: argparse.Namespace, batch: int) -> Mesh | None:
+    """The mesh a batch of ``batch`` contractions is split along, or None (one device).
 
-    Without ``--cores`` the CPU gets one device per core unless ``XLA_FLAGS`` already sets the
-    device count, or JAX has already started in this process (``main`` called from Python): then
-    the devices JAX has are used.
+    With ``--cores N`` the CPU runs as ``N`` devices (:func:`muscle_jax.use_cpu_cores`) and the
+    batch is split across them. Without it the CPU gets one device per core, unless ``XLA_FLAGS``
+    already sets the device count or JAX has already started in this process (``main`` called
+    from Python), and the batch is split where it gives every device at least
+    :data:`~muscle_jax.sharding.MIN_CONTRACTIONS_PER_DEVICE` contractions
+    (:func:`~muscle_jax.sharding.split_mesh`).
     """
     if args.cores is not None:
         use_cpu_cores(args.cores)
-    elif "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        return batch_mesh() if len(jax.devices()) > 1 else None
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         with contextlib.suppress(MuscleJaxError):
             use_cpu_cores()
-    return batch_mesh() if len(jax.devices()) > 1 else None
+    return split_mesh(batch)
 
 
 def _run_sweep(args: argparse.Namespace) -> int:
     params, params_name, out = _setup(args, "sweep")
     ramps = [_ramp(v, args) for v in parse_velocities(args.velocities)]
     _check_out(out, RESULT_FILES["sweep"], args.force)
-    result = isokinetic_sweep(args.model, params, ramps, dt=args.dt, mesh=_mesh(args))
+    mesh = _mesh(args, 2 * len(ramps))
+    result = isokinetic_sweep(args.model, params, ramps, dt=args.dt, mesh=mesh)
     rows = result.rows
     csv_name, png_name = RESULT_FILES["sweep"]
     files = _write_outputs(
@@ -614,7 +625,8 @@ def _run_predict(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = _data_and_params(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
     _check_out(out, RESULT_FILES["predict"], args.force)
-    ids, time, measured, simulated = _traces(args.model, params, dataset, args.dt, _mesh(args))
+    mesh = _mesh(args, len(dataset.trials))
+    ids, time, measured, simulated = _traces(args.model, params, dataset, args.dt, mesh)
     per_trial = {i: float(np.sqrt(np.mean((simulated[i] - measured[i]) ** 2))) for i in ids}
     err = np.concatenate([simulated[i] - measured[i] for i in ids])
     rmse = float(np.sqrt(np.mean(err**2)))
@@ -662,7 +674,7 @@ def _run_fit(args: argparse.Namespace) -> int:
     _check_out(out, RESULT_FILES["fit"], args.force)
     checkpoint = out.parent / f".{out.name}.checkpoint"
     out.parent.mkdir(parents=True, exist_ok=True)
-    mesh = _mesh(args)
+    mesh = _mesh(args, len(dataset.trials))
     options = {
         "optimizer": args.optimizer,
         "steps": args.steps,

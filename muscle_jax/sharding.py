@@ -66,6 +66,22 @@ def use_cpu_cores(n: int | None = None) -> int:
     return n
 
 
+#: Contractions per device below which the command leaves a batch on one device: on 2 CPU cores,
+#: splitting 16 isokinetic contractions (0.35 s) across them took 0.6-1.0 times as long as one
+#: device, 64 took 1.3-4.5 times less and 1024 about half (docs/scaling.md, "Every core").
+MIN_CONTRACTIONS_PER_DEVICE = 32
+
+
+def split_mesh(batch: int) -> Mesh | None:
+    """A mesh over every device for a batch of ``batch`` contractions, or None (one device) where
+    JAX has one device or the batch would give each fewer than
+    :data:`MIN_CONTRACTIONS_PER_DEVICE`: the ``muscle-jax`` command's choice."""
+    devices = len(jax.devices())
+    if devices < 2 or batch < MIN_CONTRACTIONS_PER_DEVICE * devices:
+        return None
+    return batch_mesh()
+
+
 def batch_mesh(devices: Sequence[jax.Device] | int | None = None) -> Mesh:
     """A one-axis mesh named ``"batch"`` over ``devices``: a list of devices, the first ``n`` of
     ``jax.devices()``, or all of them (``None``; on several hosts, every process's devices)."""

@@ -144,6 +144,10 @@ def test_a_mesh_without_a_batch_axis_is_refused(results):
     assert "'data'" in message and "'batch'" in message
 
 
+def test_the_command_splits_no_batch_on_one_device():
+    assert mj.sharding.split_mesh(10**6) is None
+
+
 def test_mesh_checks_on_one_device(default_params):
     protocol = mj.isokinetic(mj.Ramp(-27.0))
     with pytest.raises(mj.MuscleJaxError, match=r"jax\.sharding\.Mesh"):
@@ -169,6 +173,9 @@ CORES_SCRIPT = textwrap.dedent(
 
     out = {"devices": len(jax.devices())}
     out["again"] = mj.use_cpu_cores(3)
+    per = mj.sharding.MIN_CONTRACTIONS_PER_DEVICE
+    out["split_below"] = mj.sharding.split_mesh(3 * per - 1) is None
+    out["split_at"] = mj.sharding.split_mesh(3 * per).shape["batch"]
     try:
         mj.use_cpu_cores(2)
     except mj.MuscleJaxError as exc:
@@ -200,6 +207,7 @@ def test_use_cpu_cores_splits_the_command_across_cores(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["devices"] == 3 and out["again"] == 3
+    assert out["split_below"] and out["split_at"] == 3
     assert "already started with 3 CPU device(s)" in out["clash"]
     assert out["split_status"] == 0 and out["clash_status"] == 2
     assert not (tmp_path / "clash").exists()
