@@ -181,10 +181,16 @@ def predict(
 
 def residuals(model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None):
     """All weighted residuals ``sqrt(w) (F_sim - F_meas) / s`` as one vector (0 on padding)."""
-    parts = []
-    for b in batches:
-        err = (predict(model, params, b, values, dt=dt, mesh=mesh) - b.force) / b.scale[:, None]
-        parts.append((jnp.sqrt(b.weights) * err).ravel())
+    forces = [predict(model, params, b, values, dt=dt, mesh=mesh) for b in batches]
+    return residuals_of(batches, forces)
+
+
+def residuals_of(batches, forces):
+    """:func:`residuals` of the simulated force of each batch, N, ``(trials, samples)``."""
+    parts = [
+        (jnp.sqrt(b.weights) * ((F - b.force) / b.scale[:, None])).ravel()
+        for b, F in zip(batches, forces, strict=True)
+    ]
     return jnp.concatenate(parts)
 
 
@@ -199,9 +205,15 @@ def force_errors(
     model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None
 ) -> dict[str, np.ndarray]:
     """Simulated minus measured force of each trial over its real samples, N."""
+    forces = [predict(model, params, b, values, dt=dt, mesh=mesh) for b in batches]
+    return errors_of(batches, forces)
+
+
+def errors_of(batches, forces) -> dict[str, np.ndarray]:
+    """:func:`force_errors` of the simulated force of each batch, N, ``(trials, samples)``."""
     out = {}
-    for b in batches:
-        err = gather(predict(model, params, b, values, dt=dt, mesh=mesh) - b.force)
+    for b, F in zip(batches, forces, strict=True):
+        err = gather(F) - np.asarray(b.force)
         mask = np.asarray(b.mask) > 0
         for i, trial_id in enumerate(b.ids):
             out[trial_id] = err[i][mask[i]]

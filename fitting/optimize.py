@@ -34,9 +34,9 @@ from tqdm.auto import tqdm
 
 from fitting.gradients import value_and_grad
 from fitting.least_squares import MAX_REJECTIONS, LMState, lm_init, lm_step, lm_tolerance
-from fitting.loss import TrialBatch, force_errors, weighted_loss
+from fitting.loss import TrialBatch, errors_of, force_errors, weighted_loss
 from fitting.transforms import Transform, make_transform
-from fitting.uncertainty import Uncertainty, gauss_newton
+from fitting.uncertainty import Uncertainty, simulate_with_jacobian, uncertainty
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.files import atomic_open
 from muscle_jax.models import Params
@@ -205,10 +205,19 @@ def evaluate(
     free = tuple(free)
     values = {n: params_to_values(params)[n] for n in free}
     t0 = time.perf_counter()
-    loss = float(weighted_loss(model, params, batches, values, dt=dt, mesh=mesh))
-    errors = force_errors(model, params, batches, values, dt=dt, mesh=mesh)
+    n_samples = sum(b.n_samples for b in batches)
+    theta = list(values.values())
+    if mesh is None:
+        # One compiled pass: the forces, the residuals and their Jacobian together.
+        forces, res, J = simulate_with_jacobian(model, params, batches, free, theta, dt=dt)
+        loss = float(res @ res) / float(sum(np.sum(b.weights) for b in batches))
+        errors = errors_of(batches, forces)
+    else:
+        loss = float(weighted_loss(model, params, batches, values, dt=dt, mesh=mesh))
+        errors = force_errors(model, params, batches, values, dt=dt, mesh=mesh)
+        _, res, J = simulate_with_jacobian(model, params, batches, free, theta, dt=dt)
+    unc = uncertainty(free, theta, res, J, n_samples)
     all_err = np.concatenate(list(errors.values()))
-    unc = gauss_newton(model, params, batches, free, list(values.values()), dt=dt)
     if not np.isfinite(loss):
         converged, message = False, "the loss is not finite at the best point found"
     return FitResult(

@@ -16,13 +16,15 @@ standard error is infinite: the value found is not a result.
 
 from __future__ import annotations
 
+import dataclasses
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fitting.loss import residuals
+from fitting.loss import predict, residuals_of
 
 MAX_CONDITION = 1e10
 MAX_CORRELATION = 0.99
@@ -47,14 +49,42 @@ class Uncertainty(NamedTuple):
 def gauss_newton(model, params, batches, names, values, *, dt) -> Uncertainty:
     """Standard errors, correlations and identifiability of ``names`` at ``values``."""
     names = tuple(names)
+    _, res, J = simulate_with_jacobian(model, params, batches, names, values, dt=dt)
+    return uncertainty(names, values, res, J, sum(b.n_samples for b in batches))
+
+
+def simulate_with_jacobian(model, params, batches, names, values, *, dt):
+    """The simulated force of each batch (N, ``(trials, samples)``), the residual vector ``r``
+    (:func:`fitting.loss.residuals`) and its Jacobian ``J = d r / d theta`` with respect to the
+    constants ``names`` at ``values``, from one compiled forward-mode pass (one tangent per
+    constant), compiled once per model, constants named, batch shapes and ``dt``."""
+    anonymous = [dataclasses.replace(b, ids=("",) * len(b.ids)) for b in batches]
     theta = jnp.asarray(values, float)
+    forces, res, J = _simulate_with_jacobian(
+        theta, params, anonymous, model=model, names=tuple(names), dt=dt
+    )
+    return forces, np.asarray(res), np.asarray(J)
 
-    def r(th):
-        return residuals(model, params, batches, dict(zip(names, th, strict=True)), dt=dt)
 
-    J = np.asarray(jax.jacfwd(r)(theta))
-    res = np.asarray(r(theta))
-    n = sum(b.n_samples for b in batches)
+@partial(jax.jit, static_argnames=("model", "names", "dt"))
+def _simulate_with_jacobian(theta, params, batches, *, model, names, dt):
+    def outputs(th):
+        values = dict(zip(names, th, strict=True))
+        forces = [predict(model, params, b, values, dt=dt) for b in batches]
+        return forces, residuals_of(batches, forces)
+
+    def along(dtheta):
+        return jax.jvp(outputs, (theta,), (dtheta,))
+
+    (forces, res), (_, columns) = jax.vmap(along)(jnp.eye(len(names), dtype=theta.dtype))
+    return [F[0] for F in forces], res[0], columns.T
+
+
+def uncertainty(names, values, res, J, n: int) -> Uncertainty:
+    """Standard errors, correlations and identifiability of the constants ``names`` at
+    ``values`` from the residuals ``res`` of ``n`` samples and their Jacobian ``J``."""
+    names = tuple(names)
+    theta = np.asarray(values, float)
     p = len(names)
     dof = max(n - p, 1)
     s2 = float(res @ res) / dof

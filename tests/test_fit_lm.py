@@ -132,7 +132,10 @@ def test_result_fields_are_those_of_an_independent_evaluation(noisy_fits, noisy)
     assert result.n_samples == sum(b.n_samples for b in batches)
     assert result.rmse_N == pytest.approx(np.sqrt(loss), rel=1e-12)  # unit weights: MSE = loss
     assert set(result.per_trial_rmse_N) == {"t0", "t1"}
-    assert result.seconds > 0 and result.start_losses == [result.loss]
+    # The start's loss from the optimiser's program, the result's from the evaluation's: the
+    # same sum, rounded in another order.
+    assert result.seconds > 0 and len(result.start_losses) == 1
+    assert result.start_losses[0] == pytest.approx(result.loss, rel=1e-14)
     assert all(np.isfinite(list(result.uncertainty.stderr.values())))
 
 
