@@ -93,13 +93,26 @@ def lm_init(Z, *, params, batches, model, transform: Transform, dt, mesh=None) -
 
 
 def lm_step(
-    Z, state: LMState, *, tol, params, batches, model, transform: Transform, dt, mesh=None
+    Z,
+    state: LMState,
+    active,
+    *,
+    tol,
+    params,
+    batches,
+    model,
+    transform: Transform,
+    dt,
+    mesh=None,
 ) -> LMStep:
     """One Levenberg-Marquardt step of every start: evaluate the residuals and Jacobian at the
-    trial point, accept it or shrink the trust region, and propose the next trial point."""
+    trial point, accept it or shrink the trust region, and propose the next trial point. The
+    starts not ``active`` (done) keep their state."""
     out = _compiled_step(
         jnp.asarray(Z),
         list(state.solver),
+        state.terminated,
+        jnp.asarray(active, bool),
         jnp.asarray(transform.scales, float),
         jnp.asarray(tol, float),
         params,
@@ -179,7 +192,7 @@ def _compiled_init(Z, scales, params, batches, **static):
 
 
 @partial(jax.jit, static_argnames=_STATIC)
-def _compiled_step(Z, leaves, scales, tol, params, batches, **static):
+def _compiled_step(Z, leaves, terminated, active, scales, tol, params, batches, **static):
     """``solver.step`` and ``solver.terminate`` of every start. The loss, its gradient and the
     rejections are read from the Gauss-Newton state's ``f_info`` (residuals and Jacobian at the
     last accepted point) and ``num_steps_since_acceptance``, fields of optimistix 0.1."""
@@ -204,4 +217,10 @@ def _compiled_step(Z, leaves, scales, tol, params, batches, **static):
             result == optx.RESULTS.successful,
         )
 
-    return jax.vmap(one)(Z, leaves)
+    Z_new, new_leaves, new_terminated, *rest = jax.vmap(one)(Z, leaves)
+
+    def keep(new, old):
+        return jnp.where(jnp.reshape(active, active.shape + (1,) * (new.ndim - 1)), new, old)
+
+    kept = [keep(new, old) for new, old in zip(new_leaves, leaves, strict=True)]
+    return Z_new, kept, keep(new_terminated, terminated), *rest

@@ -386,7 +386,7 @@ def _run(
         state0: Any = lm_init(Z, **problem)
 
         def first():
-            out = lm(Z, state0)
+            out = lm(Z, state0, np.ones(len(Z), bool))
             return out.f, out.g, out.state
 
         def advance(loop: _Loop) -> _Loop:
@@ -475,12 +475,12 @@ def _lm_step(loop: _Loop, lm, gtol) -> _Loop:
     trial points rejected since the last accepted one; a start fails after
     :data:`~fitting.least_squares.MAX_REJECTIONS` of them or a failed linear solve, and stops when
     optimistix's test holds or the gradient norm falls below ``gtol``."""
-    out = lm(loop.Z, loop.state)
     active = ~loop.done
+    out = lm(loop.Z, loop.state, active)
     Z = np.where(active[:, None], np.asarray(out.Z), loop.Z)
     f = np.where(active, np.asarray(out.f), loop.f)
     g = np.where(active[:, None], np.asarray(out.g), loop.g)
-    state: LMState = jax.tree_util.tree_map(partial(_keep, active), out.state, loop.state)
+    state: LMState = out.state
     rejections = np.where(active, np.asarray(out.rejections), loop.quiet)
     stuck = ~np.asarray(out.ok) | (rejections >= MAX_REJECTIONS)
     failed = loop.failed | (active & stuck)
