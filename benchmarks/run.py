@@ -44,6 +44,7 @@ from fitting.optimize import evaluate
 from muscle_jax.datasets import Dataset, Trial, load_dataset, select_trials, subject_muscle
 from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_to_values
+from muscle_jax.sharding import MIN_CONTRACTIONS_PER_DEVICE, split_mesh
 from muscle_jax.simulate import DEFAULT_DT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,10 +150,12 @@ def _forward_force(model: str, mesh, params: mj.Params, protocols: mj.Protocol):
 
 
 def bench_forward(budget_s: float, mesh) -> dict:
-    """Forward throughput of every model and batch, the batch split across ``mesh``'s devices:
-    seconds per batch, compile seconds, contractions/s and CE steps/s, the parameters passed as
-    arguments (as ``mj.sweep`` and the fitting loss trace them); the seconds per batch on one
-    device (``forward_one_device_s``, when ``mesh`` has several); and, at
+    """Forward throughput of every model and batch, the parameters passed as arguments (as
+    ``mj.sweep`` and the fitting loss trace them): seconds per batch, compile seconds,
+    contractions/s and CE steps/s with the batch where the ``muscle-jax`` command puts it
+    (split across ``mesh``'s devices where :func:`muscle_jax.sharding.split_mesh` splits it, else
+    one device); the seconds per batch on one device (``forward_one_device_s``) and split across
+    every device (``forward_split_s``, when ``mesh`` has several); and, at
     :data:`FOLDED_BATCHES`, the seconds per batch with the parameters closed over as compile-time
     constants instead."""
     out: dict[str, dict] = {
@@ -163,6 +166,7 @@ def bench_forward(budget_s: float, mesh) -> dict:
             "forward_compile_s",
             "forward_repeats",
             "forward_one_device_s",
+            "forward_split_s",
         )
     }
     out |= {
@@ -173,25 +177,27 @@ def bench_forward(budget_s: float, mesh) -> dict:
         protocols = isokinetic_protocols(n)
         steps = ce_steps(protocols[0])
         batch = mj.stack(protocols)
+        chosen = split_mesh(n) if mesh is not None else None
         for model in MODELS:
             params = mj.load_params(None, model=model)
-            compiled, compile_s = compile_aot(partial(_forward_force, model, mesh), params, batch)
-            stats = repeat(partial(compiled, params, batch), budget_s)
             key = str(n)
+            timed = {}
+            for name, m in (("one_device", None), ("split", mesh)):
+                if name == "split" and mesh is None:
+                    continue
+                compiled, compile_s = compile_aot(partial(_forward_force, model, m), params, batch)
+                timed[name] = (repeat(partial(compiled, params, batch), budget_s), compile_s)
+                out[f"forward_{name}_s"][model][key] = timed[name][0]["min_s"]
+                log(f"forward {model} batch {n}, {name}: {timed[name][0]['min_s']:.4g} s")
+            stats, compile_s = timed["one_device" if chosen is None else "split"]
             out["forward_s"][model][key] = stats["min_s"]
             out["forward_median_s"][model][key] = stats["median_s"]
             out["forward_compile_s"][model][key] = compile_s
             out["forward_repeats"][model][key] = stats["repeats"]
             out["contractions_per_s"][model][key] = n / stats["min_s"]
             out["ce_steps_per_s"][model][key] = n * steps / stats["min_s"]
-            log(f"forward {model} batch {n}: {stats['min_s']:.4g} s (compile {compile_s:.2f} s)")
-            if mesh is not None:
-                one, _ = compile_aot(partial(_forward_force, model, None), params, batch)
-                single = repeat(partial(one, params, batch), budget_s)["min_s"]
-                out["forward_one_device_s"][model][key] = single
-                log(f"forward {model} batch {n}, one device: {single:.4g} s")
             if n in FOLDED_BATCHES:
-                folded, _ = compile_aot(partial(_forward_force, model, mesh, params), batch)
+                folded, _ = compile_aot(partial(_forward_force, model, chosen, params), batch)
                 out["forward_params_folded_s"][model][key] = repeat(
                     partial(folded, batch), budget_s
                 )["min_s"]
@@ -247,26 +253,26 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
 
 def bench_gradient(budget_s: float, mesh) -> dict:
     """Value and gradient of the fitting loss over a batch of contractions, against the loss
-    value alone (the forward simulation plus the loss), per model, in the mode ``fitting.fit``
-    takes (``auto``: forward mode for up to 4 free constants): the batch split across ``mesh``'s
-    devices, on one device (``one_device``, when ``mesh`` has several), and in reverse mode on
-    one device (``reverse_one_device``, where ``auto`` takes forward mode)."""
+    value alone (the forward simulation plus the loss), per model, as ``fitting.fit`` runs it from
+    the command: in its gradient mode (``auto``: forward mode for up to 4 free constants) and
+    with the batch where :func:`muscle_jax.sharding.split_mesh` puts it; and in reverse mode
+    (``reverse``, where ``auto`` takes forward mode)."""
     dataset = gradient_dataset(GRADIENT_BATCH)
-    out: dict[str, Any] = {"batch": GRADIENT_BATCH, "models": {}}
+    chosen = split_mesh(GRADIENT_BATCH) if mesh is not None else None
+    out: dict[str, Any] = {
+        "batch": GRADIENT_BATCH,
+        "devices": 1 if chosen is None else len(jax.devices()),
+        "models": {},
+    }
     for model in MODELS:
         params = mj.load_params(None, model=model)
         batches = fitting.make_batches(dataset, params)
-        cost = _gradient_cost(model, params, batches, budget_s, mesh, "auto")
+        cost = _gradient_cost(model, params, batches, budget_s, chosen, "auto")
         out["models"][model] = entry = {"free": list(FREE[model]), **cost}
         log(f"gradient {model} ({cost['mode']} mode): {cost['ratio']:.2f} x the forward time")
-        if mesh is not None:
-            entry["one_device"] = _gradient_cost(model, params, batches, budget_s, None, "auto")
-            log(f"gradient {model}, one device: {entry['one_device']['ratio']:.2f} x")
         if cost["mode"] != "reverse":
-            entry["reverse_one_device"] = _gradient_cost(
-                model, params, batches, budget_s, None, "reverse"
-            )
-            log(f"gradient {model}, reverse mode: {entry['reverse_one_device']['ratio']:.2f} x")
+            entry["reverse"] = _gradient_cost(model, params, batches, budget_s, chosen, "reverse")
+            log(f"gradient {model}, reverse mode: {entry['reverse']['ratio']:.2f} x")
     return out
 
 
@@ -530,12 +536,11 @@ def tables(r: dict) -> str:
     cps = r["contractions_per_s"]
     opensim = r["opensim"]
     fit = r["fit"]
-    single = r["forward_one_device_s"]
+    single, split = r["forward_one_device_s"], r["forward_split_s"]
     summary = [
         _row(
             f"forward, batch {n} ({m}): s, contractions/s",
-            f"{r['forward_s'][m][n]:.4f}, {cps[m][n]:,.0f}"
-            + (f" (one device: {single[m][n]:.4f} s)" if n in single[m] else ""),
+            f"{r['forward_s'][m][n]:.4f}, {cps[m][n]:,.0f} (one device: {single[m][n]:.4f} s)",
         )
         for m in MODELS
     ]
@@ -593,7 +598,8 @@ def tables(r: dict) -> str:
                     f"{r['forward_compile_s'][m][b]:.2f}",
                     f"{cps[m][b]:,.0f}",
                     f"{r['ce_steps_per_s'][m][b]:.3g}",
-                    f"{single[m][b]:.4g}" if b in single[m] else "-",
+                    f"{single[m][b]:.4g}",
+                    f"{split[m][b]:.4g}" if b in split[m] else "-",
                 )
             )
     header = (
@@ -605,6 +611,7 @@ def tables(r: dict) -> str:
         "contractions/s",
         "CE steps/s",
         "one device, min (s)",
+        "split across every device, min (s)",
     )
     lines += _table(header, rows)
 
@@ -620,7 +627,11 @@ def tables(r: dict) -> str:
     lines += _table(("model", "batch", "arguments (s)", "constants (s)", "ratio"), rows)
 
     g = r["gradient"]
-    lines += [f"Fitting loss over {g['batch']} contractions: value and gradient against value", ""]
+    lines += [
+        f"Fitting loss over {g['batch']} contractions on {g['devices']} device(s): value and "
+        "gradient against value",
+        "",
+    ]
     rows = [
         _row(
             m,
@@ -629,8 +640,7 @@ def tables(r: dict) -> str:
             f"{d['value_and_grad_s']['min_s']:.4g} / {d['value_and_grad_s']['median_s']:.4g}",
             f"{d['ratio']:.2f}",
             f"{d['compile_loss_s']:.2f} / {d['compile_value_and_grad_s']:.2f}",
-            f"{d['one_device']['ratio']:.2f}" if "one_device" in d else "-",
-            f"{d['reverse_one_device']['ratio']:.2f}" if "reverse_one_device" in d else "-",
+            f"{d['reverse']['ratio']:.2f}" if "reverse" in d else "-",
         )
         for m, d in g["models"].items()
     ]
@@ -641,8 +651,7 @@ def tables(r: dict) -> str:
         "value and gradient min / median (s)",
         "ratio",
         "compile loss / v&g (s)",
-        "ratio, one device",
-        "reverse mode, one device",
+        "ratio, reverse mode",
     )
     lines += _table(header, rows)
 
@@ -793,9 +802,11 @@ def run(quick: bool) -> dict:
         "notes": [],
     }
     results["batch_split"] = (
-        f"muscle_jax's batches split across {len(jax.devices())} devices (muscle_jax.batch_mesh)"
+        f"{len(jax.devices())} CPU devices; a batch is split across them where "
+        "muscle_jax.sharding.split_mesh splits it (at least "
+        f"{MIN_CONTRACTIONS_PER_DEVICE} contractions per device), as the muscle-jax command does"
         if mesh is not None
-        else "muscle_jax's batches on one device"
+        else "one device"
     )
     results |= bench_forward(budget, mesh)
     gradient = bench_gradient(budget, mesh)
