@@ -453,8 +453,10 @@ def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock, mesh)
     start = mj.load_params(FIT_START, model="ed")
     free = FREE["ed"]
     batches = fitting.make_batches(dataset, start)
-    jax_fit = _jax_fit("lm", batches, repeats, clock, mesh)
-    lbfgs_fit = _jax_fit("lbfgs", batches, repeats, clock, mesh)
+    # Where the command puts the trials: split across the devices only if each gets enough.
+    chosen = split_mesh(len(dataset.trials)) if mesh is not None else None
+    jax_fit = _jax_fit("lm", batches, repeats, clock, chosen)
+    lbfgs_fit = _jax_fit("lbfgs", batches, repeats, clock, chosen)
     trials = _fit_trials(dataset, start)
     start_values = [params_to_values(start)[n] for n in free]
     runs = [baseline_fit.fit_scipy(trials, free, start_values) for _ in range(repeats)]
@@ -475,6 +477,7 @@ def bench_fit(trial_ids: Sequence[str], repeats: int, clock: CompileClock, mesh)
         "samples": len(numpy_errors),
         "start": FIT_START,
         "free": list(free),
+        "devices": 1 if chosen is None else len(jax.devices()),
         "jax": jax_fit,
         "jax_lbfgs": lbfgs_fit,
         "scipy": scipy_fit,
