@@ -515,7 +515,7 @@ def machine() -> dict:
 def versions() -> dict:
     """Versions of Python and of the packages the benchmarks use (``None``: not installed)."""
     out = {"python": platform.python_version()}
-    for name in ("jax", "jaxlib", "numpy", "scipy", "optax", "opensim", "muscle-jax"):
+    for name in ("jax", "jaxlib", "numpy", "scipy", "optax", "optimistix", "opensim", "muscle-jax"):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:

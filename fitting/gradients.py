@@ -8,21 +8,12 @@ simulation (``jax.jvp``, mapped over the unit vectors): one pass, no backward sw
 stored, each tangent adding a fraction of a forward pass. The gradient is the same,
 ``dL/dz_i = jvp(L, z, e_i)``.
 
-With few free constants forward mode is the cheaper. Value and gradient over 16 isokinetic
-contractions of 0.35 s at dt 0.1 ms, as multiples of the loss value alone, measured on the
-development machine's 2 cores (one JAX device, minimum of 7 calls, docs/numerics.md, "Gradient
-modes"):
-
-=====  ==========  =======  =======
-model  free        reverse  forward
-=====  ==========  =======  =======
-H      4 (F_v)     6.0-12   1.4-1.8
-MH     2 (T_ec,co) 5.4-8    2.4
-ED     5 (A-D, xi) 6.7-7.3  6-10
-=====  ==========  =======  =======
-
-so ``mode="auto"`` takes forward mode up to :data:`FORWARD_MODE_MAX_FREE` free variables and
-reverse mode beyond.
+With few free constants forward mode is the cheaper: on 16 isokinetic contractions, value and
+gradient cost 1.3-2.1 loss evaluations in forward mode against 3.8-6.9 in reverse mode for H (4
+free constants) and MH (2); for ED's 5 constants forward mode cost 6-10 loss evaluations, no
+less than reverse mode (docs/numerics.md, "Gradient modes"; ``python benchmarks/run.py``). So
+``mode="auto"`` takes forward mode up to :data:`FORWARD_MODE_MAX_FREE` free variables and reverse
+mode beyond.
 """
 
 from __future__ import annotations
