@@ -102,12 +102,11 @@ SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    path = tmp_path_factory.mktemp("sharding") / "results.npz"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+def run_script(script: str, argument, env: dict) -> str:
+    """Run ``script`` in a fresh Python process (JAX's devices are fixed when it starts) with
+    ``argument`` and ``env``; its standard output."""
     done = subprocess.run(
-        [sys.executable, "-c", SCRIPT, str(path)],
+        [sys.executable, "-c", script, str(argument)],
         cwd=ROOT,
         env=env,
         capture_output=True,
@@ -115,6 +114,13 @@ def results(tmp_path_factory):
         timeout=900,
     )
     assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sharding") / "results.npz"
+    run_script(SCRIPT, path, dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4"))
     with np.load(path) as data:
         return dict(data)
 
@@ -196,16 +202,7 @@ CORES_SCRIPT = textwrap.dedent(
 
 def test_use_cpu_cores_splits_the_command_across_cores(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    done = subprocess.run(
-        [sys.executable, "-c", CORES_SCRIPT, str(tmp_path)],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
-    out = json.loads(done.stdout.strip().splitlines()[-1])
+    out = json.loads(run_script(CORES_SCRIPT, tmp_path, env).strip().splitlines()[-1])
     assert out["devices"] == 3 and out["again"] == 3
     assert out["split_below"] and out["split_at"] == 3
     assert "already started with 3 CPU device(s)" in out["clash"]
