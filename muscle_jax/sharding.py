@@ -10,9 +10,10 @@ Newton loop's test whether the whole batch has converged (``numerics.batch_any``
 asks only the device's share; only the loss's sums cross devices. On several hosts the mesh spans
 every process's devices (``jax.distributed``; docs/scaling.md).
 
-On a CPU, JAX runs one device, and a batch simulated on it uses about one core. One CPU device per
-core (:func:`use_cpu_cores`) and a mesh over them run every core's share at once: 1024 isokinetic
-contractions took about half the time on 2 cores (docs/scaling.md, "Every core of a CPU").
+On a CPU, JAX runs one device, which shares the cores only inside its larger kernels. One CPU
+device per core (:func:`use_cpu_cores`) and a mesh over them run every core's share as a program
+of its own: 1024 isokinetic contractions took 0.4-0.6 times as long on 2 cores (docs/scaling.md,
+"Every core of a CPU").
 """
 
 from __future__ import annotations
