@@ -68,8 +68,8 @@ def use_cpu_cores(n: int | None = None) -> int:
 
 
 #: Contractions per device below which the command leaves a batch on one device: on 2 CPU cores,
-#: splitting 16 isokinetic contractions (0.35 s) across them took 0.6-1.0 times as long as one
-#: device, 64 took 1.3-4.5 times less and 1024 about half (docs/scaling.md, "Every core").
+#: splitting 16 isokinetic contractions (0.35 s) across them took 1.0-1.6 times as long as one
+#: device, 64 took 0.2-0.7 times as long and 1024 0.4-0.6 times (docs/scaling.md, "Every core").
 MIN_CONTRACTIONS_PER_DEVICE = 32
 
 
