@@ -41,7 +41,7 @@ import run as bench
 
 import fitting
 import muscle_jax as mj
-from muscle_jax.datasets import Dataset, Trial
+from muscle_jax.datasets import Dataset
 from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_to_values
 from muscle_jax.simulate import REMAT_STEPS
@@ -77,20 +77,7 @@ def long_dataset(model: str, params: mj.Params) -> Dataset:
     after = LONG_DURATION_S - 0.3
     velocities = np.linspace(*bench.VELOCITY_RANGE, LONG_BATCH)
     protocols = [mj.isokinetic(mj.Ramp(float(v), after=after)) for v in velocities]
-    force = np.asarray(mj.sweep(model, params, mj.stack(protocols)).F)
-    force = force + np.random.default_rng(0).normal(0.0, bench.NOISE_N, force.shape)
-    trials = tuple(
-        Trial(f"long_{i}", None, p, f, {"kind": "isokinetic"})
-        for i, (p, f) in enumerate(zip(protocols, force, strict=True))
-    )
-    return Dataset(
-        muscle="rat medial gastrocnemius (benchmark)",
-        temperature_C=None,
-        provenance=f"{model}-simulated 10 s contractions with {bench.NOISE_N} N noise",
-        synthetic=True,
-        subjects={},
-        trials=trials,
-    )
+    return bench.simulated_dataset(model, params, protocols, "long", "10 s contractions")
 
 
 def _loss(model, params, remat_steps, values, batches):

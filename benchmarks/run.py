@@ -205,23 +205,34 @@ def bench_forward(budget_s: float, mesh) -> dict:
     return out
 
 
-def gradient_dataset(n: int) -> Dataset:
-    """``n`` isokinetic contractions with 'measured' force: the MH model's, plus Gaussian noise of
-    :data:`NOISE_N` (seeded)."""
-    protocols = isokinetic_protocols(n)
-    force = np.asarray(mj.sweep("mh", mj.load_params(None, model="mh"), mj.stack(protocols)).F)
+def simulated_dataset(
+    model: str, params: mj.Params, protocols: list[mj.Protocol], prefix: str, what: str
+) -> Dataset:
+    """Isokinetic trials ``<prefix>_<i>`` with 'measured' force: ``model``'s with ``params``, plus
+    Gaussian noise of :data:`NOISE_N` (seeded); ``what`` names the contractions in the
+    provenance."""
+    force = np.asarray(mj.sweep(model, params, mj.stack(protocols)).F)
     force = force + np.random.default_rng(0).normal(0.0, NOISE_N, force.shape)
     trials = tuple(
-        Trial(f"ramp_{i}", None, p, f, {"kind": "isokinetic"})
+        Trial(f"{prefix}_{i}", None, p, f, {"kind": "isokinetic"})
         for i, (p, f) in enumerate(zip(protocols, force, strict=True))
     )
     return Dataset(
         muscle="rat medial gastrocnemius (benchmark)",
         temperature_C=None,
-        provenance=f"MH-simulated isokinetic contractions with {NOISE_N} N noise",
+        provenance=f"{model.upper()}-simulated {what} with {NOISE_N} N noise",
         synthetic=True,
         subjects={},
         trials=trials,
+    )
+
+
+def gradient_dataset(n: int) -> Dataset:
+    """``n`` isokinetic contractions with the MH model's force plus noise
+    (:func:`simulated_dataset`)."""
+    params = mj.load_params(None, model="mh")
+    return simulated_dataset(
+        "mh", params, isokinetic_protocols(n), "ramp", "isokinetic contractions"
     )
 
 
@@ -341,7 +352,7 @@ def bench_scipy(budget_s: float, forward: dict) -> dict:
             "repeats": stats["repeats"],
             "contractions_per_s": cps,
             "speedup": forward["contractions_per_s"][model][str(COMPARE_BATCH)] / cps,
-            **_one_device_speedup(forward, model, cps),
+            "speedup_one_device": _one_device_cps(forward, model) / cps,
             "max_force_difference_by_dt_s": worst,
         }
         largest = worst[f"{DEFAULT_DT:g}"]["N"]
@@ -349,11 +360,9 @@ def bench_scipy(budget_s: float, forward: dict) -> dict:
     return out
 
 
-def _one_device_speedup(forward: dict, model: str, baseline_cps: float) -> dict:
-    """``{"speedup_one_device": ...}``: muscle_jax on one device at :data:`COMPARE_BATCH` over
-    the baseline's contractions/s, where the forward figures include one device."""
-    single = forward["forward_one_device_s"][model].get(str(COMPARE_BATCH))
-    return {} if single is None else {"speedup_one_device": COMPARE_BATCH / single / baseline_cps}
+def _one_device_cps(forward: dict, model: str) -> float:
+    """muscle_jax's contractions/s on one device at :data:`COMPARE_BATCH`."""
+    return COMPARE_BATCH / forward["forward_one_device_s"][model][str(COMPARE_BATCH)]
 
 
 def bench_opensim(budget_s: float, forward: dict) -> dict:
@@ -394,7 +403,7 @@ def bench_opensim(budget_s: float, forward: dict) -> dict:
             "repeats": stats["repeats"],
             "contractions_per_s": cps,
             "speedup": jax_cps / cps,
-            **_one_device_speedup(forward, "h", cps),
+            "speedup_one_device": _one_device_cps(forward, "h") / cps,
         }
         log(f"opensim {key}: {cps:.1f} contractions/s")
     return out
@@ -673,7 +682,7 @@ def tables(r: dict) -> str:
                 f"{d['contractions_per_s']:.1f}",
                 f"{cps[m][n]:,.0f}",
                 f"{d['speedup']:.1f}",
-                f"{d['speedup_one_device']:.1f}" if "speedup_one_device" in d else "-",
+                f"{d['speedup_one_device']:.1f}",
                 f"{coarse['N']:.4f} ({coarse['pct_Fo']:.3f} %), {coarse['protocol']}, "
                 f"t = {coarse['time_s']} s",
                 f"{fine['N']:.4f} ({fine['pct_Fo']:.3f} %)",
@@ -707,7 +716,7 @@ def tables(r: dict) -> str:
                     f"{per['min_s'] * 1e3:.1f} / {per['median_s'] * 1e3:.1f}",
                     f"{d['contractions_per_s']:.1f}",
                     f"{d['speedup']:.1f}",
-                    f"{d['speedup_one_device']:.1f}" if "speedup_one_device" in d else "-",
+                    f"{d['speedup_one_device']:.1f}",
                 )
             )
         header = (
