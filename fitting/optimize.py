@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 
 from fitting.gradients import value_and_grad
 from fitting.least_squares import MAX_REJECTIONS, LMState, lm_init, lm_step, lm_tolerance
-from fitting.loss import TrialBatch, errors_of, force_errors, weighted_loss
+from fitting.loss import TrialBatch, errors_of, weighted_loss
 from fitting.transforms import Transform, make_transform
 from fitting.uncertainty import Uncertainty, simulate_with_jacobian, uncertainty
 from muscle_jax.errors import MuscleJaxError
@@ -116,7 +116,7 @@ def fit(
         is the same as that of an uninterrupted run.
       mesh: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis: every batch's trials are split
         across its devices (:mod:`muscle_jax.sharding`; on several hosts every process runs the
-        same ``fit`` call, docs/scaling.md). The final Gauss-Newton uncertainty runs unsplit.
+        same ``fit`` call, docs/scaling.md).
     """
     m = resolve_model(model)
     free = tuple(free)
@@ -200,22 +200,17 @@ def evaluate(
     mesh: Mesh | None = None,
 ) -> FitResult:
     """The :class:`FitResult` of constants ``params`` on ``batches``: loss, RMSE per trial and in
-    all, and the Gauss-Newton uncertainty of the ``free`` constants (``mesh``: the loss and force
-    errors are split across its devices, the uncertainty is not)."""
+    all, and the Gauss-Newton uncertainty of the ``free`` constants, from one forward-mode pass
+    (``mesh``: split across its devices)."""
     free = tuple(free)
     values = {n: params_to_values(params)[n] for n in free}
     t0 = time.perf_counter()
     n_samples = sum(b.n_samples for b in batches)
     theta = list(values.values())
-    if mesh is None:
-        # One compiled pass: the forces, the residuals and their Jacobian together.
-        forces, res, J = simulate_with_jacobian(model, params, batches, free, theta, dt=dt)
-        loss = float(res @ res) / float(sum(np.sum(b.weights) for b in batches))
-        errors = errors_of(batches, forces)
-    else:
-        loss = float(weighted_loss(model, params, batches, values, dt=dt, mesh=mesh))
-        errors = force_errors(model, params, batches, values, dt=dt, mesh=mesh)
-        _, res, J = simulate_with_jacobian(model, params, batches, free, theta, dt=dt)
+    # One compiled pass: the forces, the residuals and their Jacobian together.
+    forces, res, J = simulate_with_jacobian(model, params, batches, free, theta, dt=dt, mesh=mesh)
+    loss = float(res @ res) / float(sum(np.sum(b.weights) for b in batches))
+    errors = errors_of(batches, forces)
     unc = uncertainty(free, theta, res, J, n_samples)
     all_err = np.concatenate(list(errors.values()))
     if not np.isfinite(loss):

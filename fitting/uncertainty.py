@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fitting.loss import predict, residuals_of
+from muscle_jax.sharding import gather
 
 MAX_CONDITION = 1e10
 MAX_CORRELATION = 0.99
@@ -53,24 +54,25 @@ def gauss_newton(model, params, batches, names, values, *, dt) -> Uncertainty:
     return uncertainty(names, values, res, J, sum(b.n_samples for b in batches))
 
 
-def simulate_with_jacobian(model, params, batches, names, values, *, dt):
+def simulate_with_jacobian(model, params, batches, names, values, *, dt, mesh=None):
     """The simulated force of each batch (N, ``(trials, samples)``), the residual vector ``r``
     (:func:`fitting.loss.residuals`) and its Jacobian ``J = d r / d theta`` with respect to the
     constants ``names`` at ``values``, from one compiled forward-mode pass (one tangent per
-    constant), compiled once per model, constants named, batch shapes and ``dt``."""
+    constant), compiled once per model, constants named, batch shapes, ``dt`` and ``mesh`` (which
+    splits every batch's trials across its devices, as for the loss)."""
     anonymous = [dataclasses.replace(b, ids=("",) * len(b.ids)) for b in batches]
     theta = jnp.asarray(values, float)
     forces, res, J = _simulate_with_jacobian(
-        theta, params, anonymous, model=model, names=tuple(names), dt=dt
+        theta, params, anonymous, model=model, names=tuple(names), dt=dt, mesh=mesh
     )
-    return forces, np.asarray(res), np.asarray(J)
+    return forces, np.asarray(gather(res)), np.asarray(gather(J))
 
 
-@partial(jax.jit, static_argnames=("model", "names", "dt"))
-def _simulate_with_jacobian(theta, params, batches, *, model, names, dt):
+@partial(jax.jit, static_argnames=("model", "names", "dt", "mesh"))
+def _simulate_with_jacobian(theta, params, batches, *, model, names, dt, mesh):
     def outputs(th):
         values = dict(zip(names, th, strict=True))
-        forces = [predict(model, params, b, values, dt=dt) for b in batches]
+        forces = [predict(model, params, b, values, dt=dt, mesh=mesh) for b in batches]
         return forces, residuals_of(batches, forces)
 
     def along(dtheta):

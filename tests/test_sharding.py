@@ -29,7 +29,7 @@ SCRIPT = textwrap.dedent(
 
     import fitting
     import muscle_jax as mj
-    from fitting.optimize import _value_and_grad
+    from fitting.optimize import _value_and_grad, evaluate
     from fitting.transforms import make_transform
     from muscle_jax.params import params_to_values
 
@@ -92,6 +92,11 @@ SCRIPT = textwrap.dedent(
             Z, params=p, batches=batches, model="mh", transform=transform, dt=dt, mesh=m
         )
         out[f"loss_{name}"], out[f"grad_{name}"] = np.asarray(f), np.asarray(g)
+        # The final evaluation of a fit: loss, force errors and the Gauss-Newton uncertainty.
+        r = evaluate("mh", p, batches, free, dt=dt, mesh=m)
+        out[f"evaluation_{name}"] = np.asarray(
+            [r.loss, r.rmse_N, *r.per_trial_rmse_N.values(), *r.uncertainty.stderr.values()]
+        )
 
     try:
         mj.sweep("mh", p, protocols, dt=dt, mesh=jax.sharding.Mesh(jax.devices(), ("data",)))
@@ -139,6 +144,12 @@ def test_sharded_loss_and_gradient_equal_unsharded(results):
     np.testing.assert_allclose(results["grad_split"], results["grad_plain"], rtol=1e-12)
     assert np.all(np.abs(results["grad_plain"]) > 0)
     assert results["loss_plain"][0] != results["loss_plain"][1]
+
+
+def test_a_sharded_final_evaluation_equals_the_unsharded_one(results):
+    plain, split = results["evaluation_plain"], results["evaluation_split"]
+    assert plain.shape == (2 + 5 + 2,) and np.all(np.isfinite(plain)) and np.all(plain > 0)
+    np.testing.assert_allclose(split, plain, rtol=1e-10)
 
 
 def test_a_second_sharded_sweep_compiles_nothing(results):
