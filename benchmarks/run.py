@@ -248,7 +248,7 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
     (:mod:`fitting.gradients`), and their ratio."""
     x = jax.numpy.asarray([params_to_values(params)[name] for name in FREE[model]])
     f_value, compile_value = compile_aot(partial(_loss, model, params, mesh), x, batches)
-    vg = value_and_grad(lambda y: _loss(model, params, mesh, y, batches), len(x), mode)
+    vg = value_and_grad(lambda y: _loss(model, params, mesh, y, batches), mode)
     f_grad, compile_grad = compile_aot(vg, x)
     forward = repeat(partial(f_value, x, batches), budget_s)
     both = repeat(partial(f_grad, x), budget_s)

@@ -44,20 +44,22 @@ def gradient_mode(mode: str, n_free: int) -> str:
 
 
 def value_and_grad(
-    f: Callable[[jnp.ndarray], jnp.ndarray], n_free: int, mode: str = "auto"
+    f: Callable[[jnp.ndarray], jnp.ndarray], mode: str = "auto"
 ) -> Callable[[jnp.ndarray], tuple[jnp.ndarray, jnp.ndarray]]:
-    """``z -> (f(z), grad f(z))`` for a scalar ``f`` of a vector ``z`` of ``n_free`` variables.
+    """``z -> (f(z), grad f(z))`` for a scalar ``f`` of a vector ``z``.
 
     ``mode``: ``"reverse"`` (``jax.value_and_grad``), ``"forward"`` (one ``jax.jvp`` per unit
-    vector, all in one mapped pass) or ``"auto"`` (:func:`gradient_mode`). Both give the same
-    gradient to rounding.
+    vector, all in one mapped pass) or ``"auto"`` (:func:`gradient_mode` for the length of
+    ``z``, known when it is traced). Both give the same gradient to rounding.
     """
-    if gradient_mode(mode, n_free) == "reverse":
-        return jax.value_and_grad(f)
+    gradient_mode(mode, 0)  # an unknown mode is refused here, not at the first call
 
-    def forward(z):
+    def both(z):
+        n_free = z.shape[-1]
+        if gradient_mode(mode, n_free) == "reverse":
+            return jax.value_and_grad(f)(z)
         basis = jnp.eye(n_free, dtype=jnp.result_type(z))
         values, slopes = jax.vmap(lambda dz: jax.jvp(f, (z,), (dz,)))(basis)
         return values[0], slopes
 
-    return forward
+    return both

@@ -336,7 +336,7 @@ def _compiled_value_and_grad(Z, scales, *, params, batches, model, names, kinds,
         values = dict(zip(names, transform.to_values(z), strict=True))
         return weighted_loss(model, params, batches, values, dt=dt, mesh=mesh)
 
-    return jax.vmap(value_and_grad(loss_fn, len(names)))(Z)
+    return jax.vmap(value_and_grad(loss_fn))(Z)
 
 
 @functools.lru_cache(maxsize=16)

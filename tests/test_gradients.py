@@ -52,8 +52,8 @@ def test_forward_and_reverse_mode_agree_with_each_other_and_finite_differences(
 ):
     loss, z = _loss(model, default_params)
     n = z.shape[0]
-    f_rev, g_rev = jax.jit(value_and_grad(loss, n, "reverse"))(z)
-    f_fwd, g_fwd = jax.jit(value_and_grad(loss, n, "forward"))(z)
+    f_rev, g_rev = jax.jit(value_and_grad(loss, "reverse"))(z)
+    f_fwd, g_fwd = jax.jit(value_and_grad(loss, "forward"))(z)
     assert float(f_fwd) == pytest.approx(float(f_rev), rel=1e-14)
     np.testing.assert_allclose(np.asarray(g_fwd), np.asarray(g_rev), rtol=1e-9, atol=0)
     value = jax.jit(loss)
@@ -67,7 +67,7 @@ def test_forward_and_reverse_mode_agree_with_each_other_and_finite_differences(
 def test_forward_mode_maps_over_starts(default_params):
     loss, z = _loss("mh", default_params)
     Z = jnp.stack([z, z + 0.1])
-    f, g = jax.vmap(value_and_grad(loss, 2, "forward"))(Z)
+    f, g = jax.vmap(value_and_grad(loss, "forward"))(Z)
     for k in range(2):
         f_k, g_k = jax.value_and_grad(loss)(Z[k])
         assert float(f[k]) == pytest.approx(float(f_k), rel=1e-14)
