@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from muscle_jax import cli
+from muscle_jax.cli import simulate as simulate_command
 from muscle_jax.io import write_trace_csv
 from muscle_jax.simulate import Trace
 
@@ -220,7 +221,7 @@ def test_interrupt_exits_130_without_output(tmp_path, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "isokinetic_sweep", interrupted)
+    monkeypatch.setattr(simulate_command, "isokinetic_sweep", interrupted)
     status, stdout, stderr = run(["simulate", "--model", "h", "--out", str(tmp_path / "o")])
     assert status == 130
     assert stdout == "" and "interrupted" in stderr
@@ -231,7 +232,7 @@ def test_failed_write_leaves_no_partial_folder(simulated, tmp_path, monkeypatch)
     def failing(fig, path):
         raise OSError(28, "No space left on device", str(path))
 
-    monkeypatch.setattr(cli, "save_figure", failing)
+    monkeypatch.setattr(simulate_command, "save_figure", failing)
     status, _, stderr = run(["simulate", "--model", "mh", "--out", str(tmp_path / "o")])
     assert status == 1
     assert stderr.startswith("muscle-jax: error: ") and len(stderr.strip().splitlines()) == 1

@@ -1,0 +1,70 @@
+"""``muscle-jax simulate``: one isokinetic ramp and its isometric reference (trace.csv,
+trace.png)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import jax
+
+from muscle_jax.cli.options import add_ramp_options, ramp, row_json, setup
+from muscle_jax.cli.output import check_out, write_outputs
+from muscle_jax.io import write_trace_csv
+from muscle_jax.plotting import plot_trace, save_figure
+from muscle_jax.sweep import isokinetic_sweep
+
+#: The files the command writes into its output folder.
+RESULT_FILES = ("trace.csv", "trace.png")
+
+
+def add_parser(commands) -> None:
+    parser = commands.add_parser(
+        "simulate",
+        allow_abbrev=False,
+        help="one isokinetic ramp: trace.csv and trace.png",
+        description="Simulate one isokinetic ramp and its isometric reference; write the ramp's "
+        "trace (trace.csv, trace.png).",
+    )
+    parser.add_argument(
+        "--velocity",
+        type=float,
+        default=-27.0,
+        metavar="MM_S",
+        help="MTC ramp velocity (mm/s, shortening negative; default %(default)s)",
+    )
+    add_ramp_options(parser, "simulate")
+
+
+def run(args: argparse.Namespace) -> int:
+    params, params_name, out = setup(args, "simulate")
+    the_ramp = ramp(args.velocity, args)
+    check_out(out, RESULT_FILES, args.force)
+    result = isokinetic_sweep(args.model, params, [the_ramp], dt=args.dt)
+    trace = jax.tree_util.tree_map(lambda a: a[0], result.traces)
+    (row,) = result.rows
+    title = (
+        f"{args.model.upper()} model ({params_name}): {row.velocity_mm_s:+g} mm/s ramp over "
+        f"{row.amplitude_mm:g} mm"
+    )
+    csv_name, png_name = RESULT_FILES
+    files = write_outputs(
+        out,
+        {
+            csv_name: lambda path: write_trace_csv(trace, path),
+            png_name: lambda path: save_figure(plot_trace(trace, title=title), path),
+        },
+    )
+    if args.json:
+        doc = {"model": args.model, "params": str(params_name), "dt_s": args.dt}
+        doc |= row_json(row)
+        doc["files"] = [str(f) for f in files]
+        print(json.dumps(doc))
+    else:
+        print(f"{args.model.upper()} model, parameters {params_name}, dt {args.dt:g} s")
+        print(f"ramp: {row.velocity_mm_s:+g} mm/s over {row.amplitude_mm:g} mm")
+        print(f"force at mid-ramp:              {row.force_mid_ramp_N:10.4f} N")
+        print(f"force at end of after-period:   {row.force_after_N:10.4f} N")
+        print(f"isometric reference force:      {row.force_isometric_after_N:10.4f} N")
+        print("wrote " + ", ".join(str(f) for f in files))
+    return 0
