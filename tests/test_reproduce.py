@@ -19,6 +19,7 @@ import pytest
 
 import muscle_jax as mj
 from muscle_jax import cli
+from muscle_jax.cli import reproduce as reproduce_command
 from muscle_jax.plotting import save_figure as real_save_figure
 
 DT = 5e-4
@@ -46,7 +47,7 @@ def reproduced(tmp_path_factory):
         return real_save_figure(fig, path)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli, "save_figure", capture)
+        mp.setattr(reproduce_command, "save_figure", capture)
         status, stdout, stderr = run(["reproduce", "--out", str(out), "--dt", str(DT), "--json"])
     assert status == 0, stderr
     return out, json.loads(stdout), figures
