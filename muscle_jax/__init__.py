@@ -23,6 +23,7 @@ from muscle_jax.errors import (  # noqa: E402
     DataImportError,
     DatasetError,
     MuscleJaxError,
+    OutputError,
     ParameterError,
     ProtocolError,
 )
@@ -52,6 +53,7 @@ __all__ = [
     "DatasetError",
     "Model",
     "MuscleJaxError",
+    "OutputError",
     "ParameterError",
     "Params",
     "Protocol",

@@ -98,6 +98,7 @@ class Dataset:
       trials: the trials, in manifest order.
       generator: for synthetic data, how they were generated (free object), else ``None``.
       root: the folder the dataset was loaded from, or ``None``.
+      files: the files it was read from (its manifest and trial CSVs), empty if not loaded.
     """
 
     muscle: str
@@ -108,6 +109,7 @@ class Dataset:
     trials: tuple[Trial, ...]
     generator: dict | None = None
     root: Path | None = None
+    files: tuple[Path, ...] = ()
 
 
 # --- manifest ----------------------------------------------------------------------------------
@@ -426,10 +428,11 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     if generator is not None and not isinstance(generator, dict):
         raise DatasetError(f"{where}: 'generator' must be an object or null")
     subjects = _parse_subjects(doc["subjects"], where)
-    trials = []
+    trials, files = [], [root / MANIFEST]
     for tid, subject, csv_path, info in _parse_trials(doc["trials"], subjects, root, where):
         protocol, force = _read_trial(csv_path)
         trials.append(Trial(tid, subject, protocol, force, info))
+        files.append(csv_path)
     return Dataset(
         muscle=doc["muscle"],
         temperature_C=None if temperature is None else float(temperature),
@@ -439,6 +442,7 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
         trials=tuple(trials),
         generator=generator,
         root=root,
+        files=tuple(files),
     )
 
 

@@ -22,3 +22,8 @@ class DataImportError(MuscleJaxError):
     """A lab export, or the mapping that says what its columns are, cannot be imported into a
     dataset (``muscle_jax.importing``), or the stimulation cannot be inferred from its force; the
     message names the file, and the row, column or key where relevant."""
+
+
+class OutputError(MuscleJaxError):
+    """An output folder that a run may not write: another run holds it, or writing it would
+    delete or overwrite one of the run's own inputs (:mod:`muscle_jax.files`)."""

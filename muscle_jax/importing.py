@@ -39,7 +39,7 @@ import numpy as np
 from muscle_jax.datasets import Dataset, Trial, _swap_in, write_dataset
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import DataImportError, ProtocolError
-from muscle_jax.files import atomic_open
+from muscle_jax.files import atomic_open, check_inputs_kept
 from muscle_jax.protocols import make_protocol
 from muscle_jax.stimulation import (
     AGREEMENT_SAMPLES,
@@ -1508,6 +1508,7 @@ def write_import(
         raise DataImportError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise DataImportError(f"{out}: folder exists and is not empty (overwrite=True replaces it)")
+    check_inputs_kept([], [("the export", report.source)], replaced=out)
     figure = plot_overview(dataset, report)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".import"))

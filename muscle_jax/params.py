@@ -154,6 +154,21 @@ def _values(source: str | os.PathLike, seen: tuple[str, ...] = ()) -> tuple[dict
     return values, model, where
 
 
+def parameter_files(source: str | os.PathLike) -> list[Path]:
+    """The files a set given by name or path is read from: the file and each file its ``base``
+    chain names (none for a built-in set). Call it on a set that loads (:func:`load_params`)."""
+    files: list[Path] = []
+    while True:
+        doc, where = _read(source)
+        if not Path(where).is_file() or Path(where) in files:
+            return files
+        files.append(Path(where))
+        base = doc.get("base")
+        if not isinstance(base, str) or base in builtin_names():
+            return files
+        source = Path(where).parent / base
+
+
 def _check(name: str, value: Any, where: str) -> float:
     """A finite number with the sign its name requires."""
     if isinstance(value, bool) or not isinstance(value, int | float):

@@ -16,6 +16,7 @@ parameter sets or protocols), 130 when interrupted (docs/errors.md).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from collections.abc import Sequence
 
@@ -91,7 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except OSError as exc:
             print(f"{PROG}: warning: no compilation cache: {exc}", file=sys.stderr)
     try:
-        return COMMANDS[args.command].run(args)
+        with contextlib.ExitStack() as args.resources:
+            return COMMANDS[args.command].run(args)
     except (MuscleJaxError, UsageError) as exc:
         _error(str(exc))
         return 2

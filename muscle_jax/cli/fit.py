@@ -22,7 +22,7 @@ from muscle_jax.cli.options import (
     finite_tree,
     mesh,
 )
-from muscle_jax.cli.output import check_out, write_outputs
+from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.cli.predict import dataset_traces
 from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_document
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--free and --recipe exclude each other: the recipe names its constants")
     if args.recipe and args.model not in PAPER_RECIPES:
         raise UsageError(f"--recipe paper: the paper gives no procedure for model {args.model!r}")
-    check_out(out, RESULT_FILES, args.force)
+    target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     checkpoint = out.parent / f".{out.name}.checkpoint"
     out.parent.mkdir(parents=True, exist_ok=True)
     device_mesh = mesh(args, len(dataset.trials))
@@ -192,8 +192,7 @@ def run(args: argparse.Namespace) -> int:
         device_mesh,
     )
     title = f"{args.model.upper()} fit to {Path(data_dir).name}: RMSE {result.rmse_N:.4f} N"
-    files = write_outputs(
-        out,
+    files = target.write(
         {
             "fit.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),
             "params.json": lambda path: write_text_atomic(path, params_text),

@@ -12,6 +12,7 @@ from typing import Any
 
 from muscle_jax.cli.options import PROG, UsageError
 from muscle_jax.datasets import Dataset
+from muscle_jax.files import check_inputs_kept, output_lock
 from muscle_jax.importing import (
     ImportReport,
     import_wide,
@@ -90,6 +91,11 @@ def import_summary(report: ImportReport, dataset: Dataset, out: Path) -> dict[st
 
 def run(args: argparse.Namespace) -> int:
     out = args.out
+    args.resources.enter_context(output_lock(out))
+    inputs = [("the export", args.file)]
+    if args.mapping is not None:
+        inputs.append(("--mapping", args.mapping))
+    check_inputs_kept([], inputs, replaced=out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not args.force:

@@ -1,19 +1,28 @@
-"""Writing a command's results: the check of the output folder and the atomic move into it.
+"""Writing a command's results: the output folder held for the run, its checks, and the atomic
+move of the results into it.
 
-Outputs are written to a temporary sibling of the output folder and moved into it only once all
-of them are complete, so an interrupted or failed run leaves the previous results or nothing.
+A command claims its output folder (:func:`claim_out`) before any work: the folder is locked
+for the run (:func:`muscle_jax.files.output_lock`), so two runs into one folder cannot both pass
+the check that it holds no earlier results; the check is made again under the lock just before
+the move. The results are written to a temporary sibling of the folder and moved into it only
+once all of them are complete, so an interrupted or failed run leaves the previous results or
+nothing. No command writes over one of its own inputs (:func:`muscle_jax.files.check_inputs_kept`).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 from muscle_jax.cli.options import UsageError
+from muscle_jax.datasets import Dataset
+from muscle_jax.files import check_inputs_kept, output_lock
+from muscle_jax.params import parameter_files
 
 
 def check_out(out: Path, names: Sequence[str], force: bool) -> None:
@@ -41,3 +50,55 @@ def write_outputs(out: Path, writers: dict[str, Callable[[Path], Any]]) -> list[
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return [out / name for name in writers]
+
+
+def command_inputs(
+    args: argparse.Namespace, dataset: Dataset | None = None
+) -> list[tuple[str, Path]]:
+    """The files a command reads, as ``(option, path)``: its ``--params`` file and the files of
+    its ``base`` chain, and the manifest and trial files of its dataset."""
+    inputs: list[tuple[str, Path]] = []
+    if getattr(args, "params", None) is not None:
+        inputs += [("--params", p) for p in parameter_files(args.params)]
+    if dataset is not None:
+        inputs += [("the dataset", p) for p in dataset.files]
+    return inputs
+
+
+class OutputFolder:
+    """A command's output folder, held for the run (see the module's docstring)."""
+
+    def __init__(
+        self,
+        out: Path,
+        names: Sequence[str],
+        *,
+        force: bool,
+        inputs: Iterable[tuple[str, Path]],
+    ):
+        self.out, self.names, self.force, self.inputs = out, tuple(names), force, list(inputs)
+
+    def check(self) -> None:
+        """The folder may take this run's results: no earlier ones unless forced, and no input
+        among the files about to be written."""
+        check_out(self.out, self.names, self.force)
+        check_inputs_kept([self.out / n for n in self.names], self.inputs)
+
+    def write(self, writers: dict[str, Callable[[Path], Any]]) -> list[Path]:
+        """Check again, then :func:`write_outputs`."""
+        self.check()
+        return write_outputs(self.out, writers)
+
+
+def claim_out(
+    args: argparse.Namespace,
+    out: Path,
+    names: Sequence[str],
+    inputs: Iterable[tuple[str, Path]] = (),
+) -> OutputFolder:
+    """Lock ``out`` for the rest of the command (released by :func:`muscle_jax.cli.main`) and
+    check it; results are then written with :meth:`OutputFolder.write`."""
+    args.resources.enter_context(output_lock(out))
+    folder = OutputFolder(out, names, force=args.force, inputs=inputs)
+    folder.check()
+    return folder

@@ -20,7 +20,7 @@ from muscle_jax.cli.options import (
     finite_tree,
     mesh,
 )
-from muscle_jax.cli.output import check_out, write_outputs
+from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.datasets import Dataset
 from muscle_jax.files import write_text_atomic
 from muscle_jax.models import Params
@@ -72,7 +72,7 @@ def dataset_traces(
 def run(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = data_and_params(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
-    check_out(out, RESULT_FILES, args.force)
+    target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
     ids, time, measured, simulated = dataset_traces(
         args.model, params, dataset, args.dt, device_mesh
@@ -94,8 +94,7 @@ def run(args: argparse.Namespace) -> int:
         }
     )
     title = f"{args.model.upper()} prediction of {Path(data_dir).name}: RMSE {rmse:.4f} N"
-    files = write_outputs(
-        out,
+    files = target.write(
         {
             "predict.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),
             "predict.png": lambda path: save_figure(

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from muscle_jax.cli.options import PROG, REFERENCE_DATA, UsageError, finite_tree
-from muscle_jax.cli.output import check_out, write_outputs
+from muscle_jax.cli.output import claim_out
 from muscle_jax.datasets import load_dataset
 from muscle_jax.files import atomic_open
 from muscle_jax.plotting import save_figure
@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out
     if out.exists() and not args.force:
         raise UsageError(f"--out {out}: already exists; use --force to write into it")
-    check_out(out, RESULT_FILES, force=True)
     dataset = load_dataset(args.data if args.data is not None else REFERENCE_DATA)
+    target = claim_out(args, out, RESULT_FILES, [("the dataset", p) for p in dataset.files])
     data = "data/rat_gm" if args.data is None else str(args.data)
     command = f"{PROG} reproduce --out DIR"
     if args.data is not None:
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         return lambda path: save_figure(report.figures[name], path)
 
     writers = {"report.md": write_markdown} | {name: write_figure(name) for name in FIGURES}
-    files = write_outputs(out, writers)
+    files = target.write(writers)
     if args.json:
         print(json.dumps(finite_tree(report.document() | {"files": [str(f) for f in files]})))
     else:

@@ -9,7 +9,7 @@ import json
 import jax
 
 from muscle_jax.cli.options import add_ramp_options, ramp, row_json, setup
-from muscle_jax.cli.output import check_out, write_outputs
+from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.io import write_trace_csv
 from muscle_jax.plotting import plot_trace, save_figure
 from muscle_jax.sweep import isokinetic_sweep
@@ -39,7 +39,7 @@ def add_parser(commands) -> None:
 def run(args: argparse.Namespace) -> int:
     params, params_name, out = setup(args, "simulate")
     the_ramp = ramp(args.velocity, args)
-    check_out(out, RESULT_FILES, args.force)
+    target = claim_out(args, out, RESULT_FILES, command_inputs(args))
     result = isokinetic_sweep(args.model, params, [the_ramp], dt=args.dt)
     trace = jax.tree_util.tree_map(lambda a: a[0], result.traces)
     (row,) = result.rows
@@ -48,8 +48,7 @@ def run(args: argparse.Namespace) -> int:
         f"{row.amplitude_mm:g} mm"
     )
     csv_name, png_name = RESULT_FILES
-    files = write_outputs(
-        out,
+    files = target.write(
         {
             csv_name: lambda path: write_trace_csv(trace, path),
             png_name: lambda path: save_figure(plot_trace(trace, title=title), path),

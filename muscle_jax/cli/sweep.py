@@ -15,7 +15,7 @@ from muscle_jax.cli.options import (
     row_json,
     setup,
 )
-from muscle_jax.cli.output import check_out, write_outputs
+from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.io import write_sweep_csv
 from muscle_jax.plotting import plot_sweep, save_figure
 from muscle_jax.sweep import isokinetic_sweep
@@ -47,14 +47,13 @@ def add_parser(commands) -> None:
 def run(args: argparse.Namespace) -> int:
     params, params_name, out = setup(args, "sweep")
     ramps = [ramp(v, args) for v in parse_velocities(args.velocities)]
-    check_out(out, RESULT_FILES, args.force)
+    target = claim_out(args, out, RESULT_FILES, command_inputs(args))
     result = isokinetic_sweep(
         args.model, params, ramps, dt=args.dt, mesh=mesh(args, 2 * len(ramps))
     )
     rows = result.rows
     csv_name, png_name = RESULT_FILES
-    files = write_outputs(
-        out,
+    files = target.write(
         {
             csv_name: lambda path: write_sweep_csv(rows, path),
             png_name: lambda path: save_figure(plot_sweep(rows, model=args.model), path),
