@@ -91,13 +91,13 @@ def import_summary(report: ImportReport, dataset: Dataset, out: Path) -> dict[st
 
 def run(args: argparse.Namespace) -> int:
     out = args.out
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
     args.resources.enter_context(output_lock(out))
     inputs = [("the export", args.file)]
     if args.mapping is not None:
         inputs.append(("--mapping", args.mapping))
     check_inputs_kept([], inputs, replaced=out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not args.force:
         raise UsageError(f"--out {out}: exists and is not empty; use --force to replace it")
     base = read_mapping_document(args.mapping) if args.mapping is not None else None

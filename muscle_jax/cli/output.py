@@ -97,7 +97,10 @@ def claim_out(
     inputs: Iterable[tuple[str, Path]] = (),
 ) -> OutputFolder:
     """Lock ``out`` for the rest of the command (released by :func:`muscle_jax.cli.main`) and
-    check it; results are then written with :meth:`OutputFolder.write`."""
+    check it; results are then written with :meth:`OutputFolder.write`. An ``out`` that is not a
+    folder is refused before the lock file is made beside it."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
     args.resources.enter_context(output_lock(out))
     folder = OutputFolder(out, names, force=args.force, inputs=inputs)
     folder.check()
