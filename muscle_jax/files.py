@@ -125,17 +125,18 @@ def check_inputs_kept(
     and inode) or lies inside ``replaced``. Raises :class:`~muscle_jax.errors.OutputError` naming
     the input and how it would be lost.
     """
-    targets = [Path(t) for t in targets]
-    ids = {i: t for t in targets if (i := _identity(t)) is not None}
-    for what, path in inputs:
-        path = Path(path)
+    written = [Path(t) for t in targets]
+    ids = {i: t for t in written if (i := _identity(t)) is not None}
+    for what, given in inputs:
+        path = Path(given)
         if replaced is not None and _inside(path, Path(replaced)):
             raise OutputError(
                 f"{replaced}: holds {path}, which this run reads as {what}; replacing the "
                 "folder would delete it: choose another output folder"
             )
-        hit = ids.get(_identity(path)) or next(
-            (t for t in targets if os.path.realpath(t) == os.path.realpath(path)), None
+        identity = _identity(path)
+        hit = (ids.get(identity) if identity is not None else None) or next(
+            (t for t in written if os.path.realpath(t) == os.path.realpath(path)), None
         )
         if hit is not None:
             raise OutputError(
