@@ -342,9 +342,10 @@ def _read_lines(path: Path, where: str) -> list[str]:
     """The file's lines (``\\n`` or ``\\r\\n`` ends), at most :data:`MAX_DDF_BYTES` read; the
     text is UTF-8 (a byte-order mark allowed) or, failing that, Latin-1, as Windows writes
     ``µ``."""
-    limit = f"larger than the {MAX_DDF_BYTES / 1e6:.0f} MB a .ddf file may have"
-    if _regular_file_size(path, where) > MAX_DDF_BYTES:
-        raise DataImportError(f"{where}: file is {limit}")
+    limit = f"larger than the {MAX_DDF_BYTES / 1e6:g} MB a .ddf file may have"
+    size = _regular_file_size(path, where)
+    if size > MAX_DDF_BYTES:
+        raise DataImportError(f"{where}: file is {size / 1e6:g} MB, {limit}")
     try:
         with open(path, "rb") as fh:
             raw = fh.read(MAX_DDF_BYTES + 1)
@@ -368,7 +369,7 @@ def _find(lines: Sequence[str], title: str, start: int, where: str, part: str) -
     for i in range(start, len(lines)):
         if lines[i].strip() == title:
             return i
-    raise DataImportError(f"{where}: no {title!r} line after line {start}: the {part} is missing")
+    raise DataImportError(f"{where}: no {title!r} line after line {start} (it starts the {part})")
 
 
 def _number(text: str, where: str, what: str) -> float:
@@ -603,15 +604,20 @@ def _parse_data(
         values = np.empty((len(cells), len(columns)))
         for r, row in enumerate(cells):
             for j, cell in enumerate(row):
-                values[r, j] = _number(cell, where, f"line {rows[r]}, column {columns[j]} (volts)")
+                values[r, j] = _number(cell, where, f"line {rows[r]}, {_data_column(columns, j)}")
     bad = np.argwhere(~np.isfinite(values))
     if bad.size:
         r, j = bad[0]
         raise DataImportError(
-            f"{where}: line {rows[r]}, column {columns[j]} (volts): {_quote(cells[r][j])} is not "
+            f"{where}: line {rows[r]}, {_data_column(columns, j)}: {_quote(cells[r][j])} is not "
             "a finite number"
         )
     return columns, values, rows
+
+
+def _data_column(columns: Sequence[str], j: int) -> str:
+    """Column ``j`` of the test data for a message: a channel's cells are volts."""
+    return f"column {columns[j]}" + (" (volts)" if 0 < j < len(columns) - 1 else "")
 
 
 def _check_finite(
