@@ -309,11 +309,18 @@ def _message(path) -> str:
 def test_non_regular_paths_refused_without_opening(tmp_path):
     fifo = tmp_path / "pipe.ddf"
     os.mkfifo(fifo)
-    signal.alarm(10)  # a read that opened the FIFO would block: fail instead of hanging
+
+    def hung(signum, frame):
+        raise TimeoutError(f"read_ddf({fifo}) blocked")
+
+    # A reader that opened the FIFO would block until a writer came: fail instead of hanging.
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(5)
     try:
         assert _message(fifo) == f"{fifo}: not a regular file (a FIFO)"
     finally:
         signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
     assert _message(tmp_path) == f"{tmp_path}: not a regular file (a folder)"
     missing = tmp_path / "missing.ddf"
     assert _message(missing) == f"{missing}: cannot read (No such file or directory)"
@@ -406,9 +413,10 @@ CELLS = st.sampled_from(
 @st.composite
 def _mutations(draw) -> bytes:
     """One mutation of :data:`SHORT`: truncation, a line dropped, duplicated or swapped, a cell
-    (or a calibration unit) replaced, random bytes spliced in, a wholly random or empty file."""
+    replaced (anywhere, in the samples, or a calibration unit), random bytes spliced in, a wholly
+    random or empty file."""
     lines = list(SHORT)
-    kinds = ["truncate", "drop", "dup", "swap", "cell", "unit", "bytes", "random"]
+    kinds = ["truncate", "drop", "dup", "swap", "cell", "data", "unit", "bytes", "random"]
     kind = draw(st.sampled_from(kinds))
     if kind == "random":
         return draw(st.binary(max_size=200))
@@ -418,7 +426,12 @@ def _mutations(draw) -> bytes:
     if kind == "bytes":
         at = draw(st.integers(0, len(text)))
         return text[:at] + draw(st.binary(min_size=1, max_size=8)) + text[at:]
-    i = 7 if kind == "unit" else draw(st.integers(0, len(lines) - 1))  # line 8: the units
+    if kind == "unit":
+        i = 7  # line 8: the calibration's units
+    elif kind == "data":
+        i = draw(st.integers(25, len(lines) - 2))  # a sample
+    else:
+        i = draw(st.integers(0, len(lines) - 1))
     if kind == "drop":
         del lines[i]
     elif kind == "dup":
