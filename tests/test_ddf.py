@@ -333,6 +333,12 @@ def test_empty_large_and_binary_files_refused(tmp_path, monkeypatch):
     nul = tmp_path / "nul.ddf"
     nul.write_bytes((WL / "twitch.ddf").read_bytes()[:100] + b"\x00\x01")
     assert _message(nul) == f"{nul}: not a text file (it holds NUL bytes)"
+    noise = tmp_path / "noise.ddf"
+    noise.write_bytes(bytes(range(1, 40)))
+    assert _message(noise) == (
+        f"{noise}: line 1: not a DMC data file (expected 'DMCv<version> Data File', got "
+        "'\\x01\\x02\\x03\\x04\\x05\\x06\\x07\\x08\\t')"
+    )
     monkeypatch.setattr(ddf, "MAX_DDF_BYTES", 300_000)
     path = WL / "workloop.ddf"
     assert _message(path) == (

@@ -207,12 +207,18 @@ def read_ddf(
             f"{where}: gear_ratio must be a finite number > 0, got {gear_ratio!r}"
         )
     lines = _read_lines(Path(path), where)
+    match = _FIRST_LINE.match(lines[0].strip())
+    if match is None:
+        raise DataImportError(
+            f"{where}: line 1: not a DMC data file (expected 'DMCv<version> Data File', got "
+            f"{_quote(lines[0])})"
+        )
     calibration_at = _find(lines, _CALIBRATION, 1, where, "calibration table")
     comments_at = _find(lines, _COMMENTS, calibration_at + 1, where, "test comments")
     protocol_at = _find(lines, _PROTOCOL, comments_at + 1, where, "protocol array")
     data_at = _find(lines, _DATA, protocol_at + 1, where, "test data")
 
-    version, header, references, frequency = _parse_header(lines, calibration_at, where)
+    header, references, frequency = _parse_header(lines, calibration_at, where)
     calibration = _parse_calibration(lines, calibration_at + 1, comments_at, where)
     comments = "\n".join(lines[comments_at + 1 : protocol_at]).strip()
     protocol = _parse_protocol(lines, protocol_at + 1, data_at, where)
@@ -285,7 +291,7 @@ def read_ddf(
     ends = np.flatnonzero(edges == -1)
     return DdfRecording(
         path=str(path),
-        dmc_version=version,
+        dmc_version=match["version"],
         sample_frequency_Hz=frequency,
         header=header,
         references=references,
@@ -385,15 +391,9 @@ def _number(text: str, where: str, what: str) -> float:
 
 def _parse_header(
     lines: Sequence[str], end: int, where: str
-) -> tuple[str, dict[str, str], dict[str, Reference], float]:
-    """The DMC version, the header's ``name: value`` lines, the references and the sample
-    frequency (Hz) from ``lines[:end]``."""
-    match = _FIRST_LINE.match(lines[0].strip())
-    if match is None:
-        raise DataImportError(
-            f"{where}: line 1: not a DMC data file (expected 'DMCv<version> Data File', got "
-            f"{_quote(lines[0])})"
-        )
+) -> tuple[dict[str, str], dict[str, Reference], float]:
+    """The header's ``name: value`` lines after the first, its references and its sample
+    frequency (Hz), from ``lines[1:end]``."""
     header: dict[str, str] = {}
     numbers: dict[str, int] = {}
     references: dict[str, Reference] = {}
@@ -428,7 +428,7 @@ def _parse_header(
         raise DataImportError(
             f"{where}: {at}: the sample frequency must be > 0 Hz, got {frequency:g}"
         )
-    return match["version"], header, references, frequency
+    return header, references, frequency
 
 
 def _reference_value(text: str) -> float | None:
@@ -572,7 +572,7 @@ def _parse_data(
     if len(columns) < 2 or columns[0] != _SAMPLE or columns[-1] != _STIM:
         raise DataImportError(
             f"{where}: {at}: the test data header must start with {_SAMPLE!r} and end with "
-            f"{_STIM!r}, got {_quote(lines[header_at])}"
+            f"{_STIM!r}; it starts with {_quote(columns[0])} and ends with {_quote(columns[-1])}"
         )
     for j, name in enumerate(columns[1:-1], start=1):
         if name not in calibration:
