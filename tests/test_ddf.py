@@ -235,6 +235,19 @@ def test_workloop_length_is_a_28_hz_sine_of_3_15_mm_at_the_lever():
     assert np.abs(raw.channels["AO0"]).max() == pytest.approx(3.15, abs=1e-9)
 
 
+def test_gear_ratio_as_in_workloopr_vignette():
+    """workloopR's introduction vignette applies ``fix_GR(wl_dat, GR = 2)`` to workloop.ddf and
+    prints the maxima before and after: force 2796.289 -> 5592.578 mN, position 3.664524 ->
+    1.832262 mm."""
+    raw = read_ddf(WL / "workloop.ddf")
+    geared = read_ddf(WL / "workloop.ddf", gear_ratio=2)
+    assert raw.force_N.max() * 1e3 == pytest.approx(2796.289, abs=5e-4)
+    assert geared.force_N.max() * 1e3 == pytest.approx(5592.578, abs=5e-4)
+    assert raw.length_mm.max() == pytest.approx(3.664524, abs=5e-7)
+    assert geared.length_mm.max() == pytest.approx(1.832262, abs=5e-7)
+    assert geared.gear_ratio == 2.0
+
+
 def test_channels_named_override_the_choice_by_unit(tmp_path):
     rec = read_ddf(WL / "workloop.ddf", length_channel="AO0", force_channel="AO1")
     np.testing.assert_array_equal(rec.length_mm, rec.channels["AO0"])
