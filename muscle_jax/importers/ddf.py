@@ -25,6 +25,7 @@ the file, and the line and column where there is one.
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import re
 import stat
@@ -199,7 +200,7 @@ def read_ddf(
     where = _where(path)
     if (
         isinstance(gear_ratio, bool)
-        or not isinstance(gear_ratio, int | float)
+        or not isinstance(gear_ratio, numbers.Real)
         or not math.isfinite(gear_ratio)
         or gear_ratio <= 0
     ):
@@ -224,33 +225,7 @@ def read_ddf(
     protocol = _parse_protocol(lines, protocol_at + 1, data_at, where)
     columns, values, rows = _parse_data(lines, data_at + 1, calibration, where)
 
-    sample = values[:, 0]
-    skips = np.flatnonzero(np.diff(sample) != 1)
-    if skips.size:
-        i = skips[0] + 1
-        raise DataImportError(
-            f"{where}: line {rows[i]}: Sample {sample[i]:g} follows {sample[i - 1]:g}; "
-            "samples count up by 1 (a line is missing or repeated)"
-        )
-    if len(sample) and (sample[0] < 0 or sample[0] != round(sample[0])):
-        raise DataImportError(
-            f"{where}: line {rows[0]}: Sample {sample[0]:g} is not a whole number >= 0"
-        )
-    stim = values[:, -1]
-    bad = np.flatnonzero((stim != 0) & (stim != 1))
-    if bad.size:
-        raise DataImportError(
-            f"{where}: line {rows[bad[0]]}, column {_STIM}: {stim[bad[0]]:g} is not 0 or 1"
-        )
-    dropped = len(sample) > 0 and not np.any(values[-1, 1:])
-    if dropped:
-        values, rows = values[:-1], rows[:-1]
-    if len(values) < 2:
-        raise DataImportError(
-            f"{where}: the test data hold {len(values)} sample(s)"
-            + (" besides DMC's final all-zero row" if dropped else "")
-            + "; at least 2 are needed"
-        )
+    values, rows, dropped = _check_samples(values, rows, where)
 
     channels: dict[str, np.ndarray] = {}
     with np.errstate(over="ignore", invalid="ignore"):
@@ -261,7 +236,7 @@ def read_ddf(
         time_s = values[:, 0] / frequency
     if not np.all(np.isfinite(time_s)):
         raise DataImportError(
-            f"{where}: line 2: a sample frequency of {frequency:g} Hz gives times that are not "
+            f"{where}: the sample frequency of {frequency:g} Hz gives sample times that are not "
             "finite numbers"
         )
 
@@ -309,8 +284,44 @@ def read_ddf(
         gear_ratio=float(gear_ratio),
         length_mm=length_mm,
         force_N=force_N,
-        final_zero_row_dropped=bool(dropped),
+        final_zero_row_dropped=dropped,
     )
+
+
+def _check_samples(
+    values: np.ndarray, rows: np.ndarray, where: str
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The test data's rows without DMC's final all-zero row, their line numbers, and whether
+    that row was there; ``Sample`` must count up by 1 from a whole number >= 0, ``Stim`` be 0 or
+    1, and at least 2 samples be left."""
+    sample = values[:, 0]
+    skips = np.flatnonzero(np.diff(sample) != 1)
+    if skips.size:
+        i = skips[0] + 1
+        raise DataImportError(
+            f"{where}: line {rows[i]}: Sample {sample[i]:g} follows {sample[i - 1]:g}; "
+            "samples count up by 1 (a line is missing or repeated)"
+        )
+    if len(sample) and (sample[0] < 0 or sample[0] != round(sample[0])):
+        raise DataImportError(
+            f"{where}: line {rows[0]}: Sample {sample[0]:g} is not a whole number >= 0"
+        )
+    stim = values[:, -1]
+    bad = np.flatnonzero((stim != 0) & (stim != 1))
+    if bad.size:
+        raise DataImportError(
+            f"{where}: line {rows[bad[0]]}, column {_STIM}: {stim[bad[0]]:g} is not 0 or 1"
+        )
+    dropped = len(sample) > 0 and not np.any(values[-1, 1:])
+    if dropped:
+        values, rows = values[:-1], rows[:-1]
+    if len(values) < 2:
+        raise DataImportError(
+            f"{where}: the test data hold {len(values)} sample(s)"
+            + (" besides DMC's final all-zero row" if dropped else "")
+            + "; at least 2 are needed"
+        )
+    return values, rows, bool(dropped)
 
 
 def _where(path: str | os.PathLike[str]) -> str:
