@@ -15,6 +15,7 @@ from __future__ import annotations
 import array
 import csv
 import dataclasses
+import io
 import json
 import math
 import os
@@ -30,6 +31,7 @@ import numpy as np
 
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import DatasetError, ProtocolError
+from muscle_jax.files import display_path, open_input, read_input_bytes
 from muscle_jax.protocols import Protocol, make_protocol
 
 #: The ``format`` string of a manifest this module reads and writes.
@@ -38,6 +40,8 @@ FORMAT = "muscle-jax-dataset/1"
 MANIFEST = "manifest.json"
 #: Largest trial CSV read (bytes): 200 MB.
 MAX_CSV_BYTES = 200_000_000
+#: Largest manifest read (bytes): 10 MB, some ten thousand trials.
+MAX_MANIFEST_BYTES = 10_000_000
 #: Relative tolerance on the sample interval of a trial's time column (as
 #: :func:`muscle_jax.protocols.make_protocol` checks it).
 UNIFORM_RTOL = 1e-6
@@ -177,11 +181,11 @@ def _trial_file(root: Path, file: Any, where: str) -> Path:
     try:
         if not path.resolve().is_relative_to(root.resolve()):
             raise DatasetError(f"{where}: file {file!r} leads outside the dataset folder")
-        found = path.is_file()
+        found = os.path.lexists(path)
     except (OSError, ValueError) as exc:  # NUL bytes, unencodable or over-long names
         raise DatasetError(f"{where}: file {file!r} is not a usable file name ({exc})") from None
     if not found:
-        raise DatasetError(f"{where}: file {file!r} not found in {root}")
+        raise DatasetError(f"{where}: file {file!r} not found in {display_path(root)}")
     return path
 
 
@@ -225,17 +229,18 @@ def _parse_trials(
 
 
 def _read_manifest(root: Path) -> dict:
-    where = str(root / MANIFEST)
+    where = display_path(root / MANIFEST)
     if root.is_file():
-        raise DatasetError(f"{root}: a file, not a dataset folder (the folder holding {MANIFEST})")
+        raise DatasetError(
+            f"{display_path(root)}: a file, not a dataset folder (the folder holding {MANIFEST})"
+        )
     if not root.is_dir():
-        raise DatasetError(f"{root}: not a dataset folder (no such folder)")
-    try:
-        raw = (root / MANIFEST).read_bytes()
-    except FileNotFoundError:
-        raise DatasetError(f"{where}: missing; a dataset folder needs a {MANIFEST}") from None
-    except OSError as exc:
-        raise DatasetError(f"{where}: cannot read ({exc.strerror})") from None
+        raise DatasetError(f"{display_path(root)}: not a dataset folder (no such folder)")
+    if not os.path.lexists(root / MANIFEST):
+        raise DatasetError(f"{where}: missing; a dataset folder needs a {MANIFEST}")
+    raw = read_input_bytes(
+        root / MANIFEST, what="manifest", limit=MAX_MANIFEST_BYTES, error=DatasetError
+    )
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
@@ -297,20 +302,17 @@ def _read_rows(path: Path) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str,
     """The four required columns of a trial CSV, converted to s, mm, N (streamed row by row);
     the 1-based row number of each data row (rows holding only empty cells are skipped but
     counted, as a spreadsheet shows them); and the column each quantity came from."""
-    where = str(path)
-    size = path.stat().st_size
-    if size > MAX_CSV_BYTES:
-        raise DatasetError(
-            f"{where}: file is {size / 1e6:.1f} MB, larger than the {MAX_CSV_BYTES / 1e6:.0f} MB "
-            "a trial CSV may have"
-        )
+    where = display_path(path)
     data = {q: array.array("d") for q in ("time", "l_m", _STIMULATION, "force")}
     rows = array.array("q")
     columns: dict[str, tuple[int, str, float, float]] = {}
     width = 0
     row = 0
     try:
-        with open(path, encoding="utf-8-sig", newline="") as fh:
+        with (
+            open_input(path, what="trial CSV", limit=MAX_CSV_BYTES, error=DatasetError) as raw,
+            io.TextIOWrapper(raw, encoding="utf-8-sig", newline="") as fh,
+        ):
             for row, cells in enumerate(csv.reader(fh), start=1):
                 if not any(c.strip() for c in cells):
                     continue
@@ -344,6 +346,8 @@ def _read_rows(path: Path) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str,
         raise DatasetError(f"{where}: not a text file (not UTF-8)") from None
     except csv.Error as exc:
         raise DatasetError(f"{where}: row {row + 1}: not readable as CSV ({exc})") from None
+    except OSError as exc:
+        raise DatasetError(f"{where}: cannot read trial CSV ({exc.strerror or exc})") from None
     if not columns:
         raise DatasetError(f"{where}: empty file (no header row)")
     if not data["time"]:
@@ -364,7 +368,7 @@ def _uniform_step(time: np.ndarray) -> tuple[float, int | None]:
 
 def _read_trial(path: Path) -> tuple[Protocol, np.ndarray]:
     """A trial CSV as a validated :class:`Protocol` (s, mm) and its force (N)."""
-    where = str(path)
+    where = display_path(path)
     data, rows, columns = _read_rows(path)
     t, l_m, stim = data["time"], data["l_m"], data[_STIMULATION]
 
@@ -411,7 +415,7 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     """
     root = Path(path)
     doc = _read_manifest(root)
-    where = str(root / MANIFEST)
+    where = display_path(root / MANIFEST)
     if doc.get("format") != FORMAT:
         got = repr(doc["format"]) if "format" in doc else "nothing"
         raise DatasetError(f"{where}: 'format' must be {FORMAT!r}, got {got}")

@@ -1,17 +1,24 @@
-"""Safe file output: every result file is written to a temporary name in its folder and renamed
-into place, so a failure or an interrupt leaves the previous file or none, never a partial one; an
+"""Files in and out.
+
+Output is safe: every result file is written to a temporary name in its folder and renamed into
+place, so a failure or an interrupt leaves the previous file or none, never a partial one; an
 output folder is held by one run at a time (:func:`output_lock`), and no run writes over its own
-inputs (:func:`check_inputs_kept`)."""
+inputs (:func:`check_inputs_kept`). Input goes through :func:`open_input` (or
+:func:`read_input_bytes`): only regular files are opened, their size is bounded, and every failure
+is the caller's own error class with a one-line message naming the file, printable whatever bytes
+its name holds (:func:`display_path`).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
 import os
+import stat
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, BinaryIO
 
 from muscle_jax.errors import OutputError
 
@@ -143,3 +150,97 @@ def check_inputs_kept(
                 f"{hit}: is {path}, which this run reads as {what}; writing it would overwrite an "
                 "input: choose another output folder"
             )
+
+
+def display_path(path: str | os.PathLike) -> str:
+    """``path`` as printable text: bytes of a file name that are not UTF-8 (which Python holds as
+    lone surrogates) shown as ``\\xff`` escapes, so that a message naming the path can always be
+    printed or written as UTF-8."""
+    text = os.fsdecode(path)
+    try:
+        return os.fsencode(text).decode("utf-8", "backslashreplace")
+    except UnicodeError:  # a lone surrogate that no byte of a file name gives
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def _kind(mode: int) -> str:
+    """What a file that is not a regular file is, in words."""
+    for test, name in (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _reason(exc: Exception) -> str:
+    return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+
+
+def _size_text(size: int, *, limit: bool = False) -> str:
+    """A file size, or a size limit, in bytes, or in MB from 10 MB."""
+    if size < 10_000_000:
+        return f"{size} bytes"
+    return f"{size / 1e6:g} MB" if limit else f"{size / 1e6:.1f} MB"
+
+
+@contextlib.contextmanager
+def open_input(
+    path: str | os.PathLike, *, what: str, limit: int, error: type[Exception]
+) -> Iterator[BinaryIO]:
+    """Open input file ``path`` (a ``what``: "trial CSV", "parameter file", ...) for binary
+    reading, or raise ``error`` with a one-line message naming it.
+
+    Anything that is not a regular file after following symlinks (a folder, a FIFO, a device such
+    as ``/dev/zero``, a socket) is refused before it is opened, since opening a FIFO blocks until
+    something writes to it; so is a file larger than ``limit`` bytes. The file is then opened
+    non-blocking and checked again through its descriptor, in case the name was replaced in
+    between. A missing or unreadable file (``ENOENT``, ``EACCES``, a NUL byte in the name) raises
+    ``error`` too, never :class:`OSError`.
+    """
+    where = display_path(path)
+
+    def check(info: os.stat_result) -> None:
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"{where}: {_kind(info.st_mode)}, not a file: a {what} must be a file")
+        if info.st_size > limit:
+            raise error(
+                f"{where}: file is {_size_text(info.st_size)}, larger than the "
+                f"{_size_text(limit, limit=True)} a {what} may have"
+            )
+
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte or a lone surrogate in the name
+        raise error(f"{where}: cannot read {what} ({_reason(exc)})") from None
+    check(info)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except OSError as exc:
+        raise error(f"{where}: cannot read {what} ({_reason(exc)})") from None
+    with os.fdopen(fd, "rb") as fh:
+        check(os.fstat(fd))
+        os.set_blocking(fd, True)
+        yield fh
+
+
+def read_input_bytes(
+    path: str | os.PathLike, *, what: str, limit: int, error: type[Exception]
+) -> bytes:
+    """The bytes of input file ``path``, checked as :func:`open_input` checks it; reading stops
+    after ``limit`` bytes, so a file growing while it is read is refused too."""
+    where = display_path(path)
+    with open_input(path, what=what, limit=limit, error=error) as fh:
+        try:
+            raw = fh.read(limit + 1)
+        except OSError as exc:
+            raise error(f"{where}: cannot read {what} ({_reason(exc)})") from None
+    if len(raw) > limit:
+        raise error(
+            f"{where}: file is larger than the {_size_text(limit, limit=True)} a {what} may have"
+        )
+    return raw

@@ -39,7 +39,7 @@ import numpy as np
 from muscle_jax.datasets import Dataset, Trial, _swap_in, write_dataset
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import DataImportError, ProtocolError
-from muscle_jax.files import atomic_open, check_inputs_kept
+from muscle_jax.files import atomic_open, check_inputs_kept, display_path, read_input_bytes
 from muscle_jax.protocols import make_protocol
 from muscle_jax.stimulation import (
     AGREEMENT_SAMPLES,
@@ -356,22 +356,8 @@ def _number(cell: str, where: str, row: int, col: _Column) -> float:
 
 def _read_text(path: Path) -> tuple[str, str]:
     """The file's text (UTF-8, a byte-order mark allowed) and its SHA-256."""
-    where = str(path)
-    try:
-        size = path.stat().st_size
-    except OSError as exc:
-        raise DataImportError(f"{where}: cannot read ({exc.strerror or exc})") from None
-    if not path.is_file():
-        raise DataImportError(f"{where}: not a file")
-    if size > MAX_CSV_BYTES:
-        raise DataImportError(
-            f"{where}: file is {size / 1e6:.1f} MB, larger than the {MAX_CSV_BYTES / 1e6:.0f} MB "
-            "an export may have"
-        )
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise DataImportError(f"{where}: cannot read ({exc.strerror or exc})") from None
+    where = display_path(path)
+    raw = read_input_bytes(path, what="export", limit=MAX_CSV_BYTES, error=DataImportError)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
@@ -405,7 +391,7 @@ def read_wide_csv(
     :class:`~muscle_jax.errors.DataImportError` for everything else.
     """
     path = Path(path)
-    where = str(path)
+    where = display_path(path)
     report = report if report is not None else ImportReport(path)
     text, digest = _read_text(path)
     columns: list[_Column] = []
@@ -499,7 +485,7 @@ def _drop_repeats(
 ) -> np.ndarray:
     """A mask keeping every sample but exact repeats of the row before; a repeated time stamp
     with different values, or time running backwards, raises."""
-    where = str(path)
+    where = display_path(path)
     t = data[time_col.index]
     keep = np.ones(len(t), dtype=bool)
     if len(t) < 2:
@@ -546,7 +532,7 @@ def _uniform_time(
     every stamp lies within :data:`GRID_TOLERANCE` sample intervals of the least-squares grid
     ``t_0 + k dt``, the stamps are replaced by that grid (with a note); a gap of missing samples
     or any other irregular step raises."""
-    where = str(path)
+    where = display_path(path)
     name = f"column {time_col.index + 1} {time_col.name!r}"
     if len(t) < 2:
         return t, 0.0
@@ -867,20 +853,10 @@ def parse_mapping(doc: Any, where: str = "mapping") -> ImportMapping:
 
 def read_mapping_document(path: str | os.PathLike) -> Any:
     """The parsed JSON of a mapping file, unchecked (:func:`load_mapping` checks it)."""
-    path = Path(path)
-    where = str(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_MAPPING_BYTES:
-            raise DataImportError(
-                f"{where}: {size} bytes is far too large for a mapping file (limit "
-                f"{MAX_MAPPING_BYTES})"
-            )
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise DataImportError(
-            f"{where}: cannot read mapping file ({exc.strerror or exc})"
-        ) from None
+    where = display_path(path)
+    raw = read_input_bytes(
+        path, what="mapping file", limit=MAX_MAPPING_BYTES, error=DataImportError
+    )
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
@@ -897,7 +873,7 @@ def read_mapping_document(path: str | os.PathLike) -> Any:
 
 def load_mapping(path: str | os.PathLike) -> ImportMapping:
     """Read and check a mapping file (JSON, format :data:`FORMAT`; ``docs/importing.md``)."""
-    return parse_mapping(read_mapping_document(path), str(path))
+    return parse_mapping(read_mapping_document(path), display_path(path))
 
 
 #: Keys of a ``--trial`` option that belong to the trial; every other key goes into its protocol.
@@ -1032,7 +1008,7 @@ def _fill(
 
 def _prepare(tm: TrialMapping, wide: WideTrial, table: WideTable, report: ImportReport):
     """Cut the trial at its last complete row, refuse a late start, fill isolated blanks."""
-    where = str(table.path)
+    where = display_path(table.path)
     tid = tm.id or tm.label
     rows = table.rows
     force, length = wide.force, wide.length
@@ -1088,7 +1064,7 @@ def _infer(
 ) -> tuple[float, float, int]:
     """The file's stimulation onset and end (s), given or inferred, and the index of the first
     sample with stimulation on."""
-    where = str(table.path)
+    where = display_path(table.path)
     t = table.time
     if mapping.stim_on_s is not None and mapping.stim_off_s is not None:
         on = int(np.searchsorted(t, mapping.stim_on_s - 1e-9 * table.sample_dt))
@@ -1316,7 +1292,7 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
     mapping key, of the first problem that cannot be handled.
     """
     path = Path(path)
-    where = str(path)
+    where = display_path(path)
     report = ImportReport(path)
     table = read_wide_csv(path, ignore_columns=mapping.ignore_columns, report=report)
     in_file = {label.lower(): label for label in table.trials}

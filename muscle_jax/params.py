@@ -29,7 +29,7 @@ import numpy as np
 
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import ParameterError
-from muscle_jax.files import write_text_atomic
+from muscle_jax.files import display_path, read_input_bytes, write_text_atomic
 from muscle_jax.models import MODELS, Model, Params
 
 #: The largest parameter file read (bytes): a parameter set is a few kB.
@@ -97,27 +97,23 @@ def builtin_names() -> list[str]:
     return sorted(p.name[: -len(".json")] for p in folder.iterdir() if p.name.endswith(".json"))
 
 
-def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
-    """The JSON document of a set given by built-in name or path, and where it was read from."""
+def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str, Path | None]:
+    """The JSON document of a set given by built-in name or path, where it was read from (for
+    messages), and the file's path (``None`` for a built-in set)."""
     path = Path(source)
     try:
         is_file = path.suffix == ".json" or path.exists()
     except (OSError, ValueError) as exc:  # NUL bytes, unencodable or over-long names
         raise ParameterError(f"{str(source)!r} is not a usable file name ({exc})") from None
     if is_file:
-        where = str(path)
+        where = display_path(path)
+        raw = read_input_bytes(
+            path, what="parameter file", limit=MAX_FILE_BYTES, error=ParameterError
+        )
         try:
-            if path.stat().st_size > MAX_FILE_BYTES:
-                raise ParameterError(
-                    f"{where}: {path.stat().st_size} bytes is far too large for a parameter file "
-                    f"(limit {MAX_FILE_BYTES})"
-                )
-            text = path.read_text(encoding="utf-8")
+            text = raw.decode("utf-8")
         except UnicodeDecodeError:
             raise ParameterError(f"{where}: not a text file (not UTF-8)") from None
-        except (OSError, ValueError) as exc:
-            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
-            raise ParameterError(f"{where}: cannot read parameter file ({reason})") from None
     else:
         name = str(source)
         if name not in builtin_names():
@@ -132,12 +128,12 @@ def _read(source: str | os.PathLike) -> tuple[dict[str, Any], str]:
         raise ParameterError(f"{where}: not valid JSON ({exc})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("values"), dict):
         raise ParameterError(f"{where}: a parameter file needs an object with a 'values' object")
-    return doc, where
+    return doc, where, path if is_file else None
 
 
 def _values(source: str | os.PathLike, seen: tuple[str, ...] = ()) -> tuple[dict, str | None, str]:
     """All values of a set, its base's first; the set's model; where it was read from."""
-    doc, where = _read(source)
+    doc, where, path = _read(source)
     if where in seen:
         raise ParameterError(f"{where}: 'base' chain loops back on itself")
     values: dict[str, Any] = {}
@@ -146,8 +142,8 @@ def _values(source: str | os.PathLike, seen: tuple[str, ...] = ()) -> tuple[dict
         base = doc["base"]
         if not isinstance(base, str):
             raise ParameterError(f"{where}: 'base' must name a parameter set or a file")
-        if Path(where).is_file() and base not in builtin_names():
-            base = str(Path(where).parent / base)  # a relative base is beside the file naming it
+        if path is not None and base not in builtin_names():
+            base = str(path.parent / base)  # a relative base is beside the file naming it
         values, base_model, _ = _values(base, (*seen, where))
         model = model or base_model
     values.update(doc["values"])
@@ -159,14 +155,14 @@ def parameter_files(source: str | os.PathLike) -> list[Path]:
     chain names (none for a built-in set). Call it on a set that loads (:func:`load_params`)."""
     files: list[Path] = []
     while True:
-        doc, where = _read(source)
-        if not Path(where).is_file() or Path(where) in files:
+        doc, _, path = _read(source)
+        if path is None or path in files:
             return files
-        files.append(Path(where))
+        files.append(path)
         base = doc.get("base")
         if not isinstance(base, str) or base in builtin_names():
             return files
-        source = Path(where).parent / base
+        source = path.parent / base
 
 
 def _check(name: str, value: Any, where: str) -> float:

@@ -444,7 +444,7 @@ def test_not_utf8_empty_and_header_only(tmp_path, mapping_7b):
     path.write_text(_lines()[0] + "\n")
     assert _import_error(path, mapping_7b).endswith("x.csv: no rows with a time stamp")
     assert _import_error(tmp_path / "nothing.csv", mapping_7b).endswith(
-        "nothing.csv: cannot read (No such file or directory)"
+        "nothing.csv: cannot read export (No such file or directory)"
     )
 
 

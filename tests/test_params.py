@@ -367,7 +367,9 @@ def test_enormous_file_is_refused_before_reading(tmp_path):
     path = tmp_path / "huge.json"
     with path.open("wb") as fh:
         fh.truncate(mj.params.MAX_FILE_BYTES + 1)
-    with pytest.raises(mj.ParameterError, match="far too large") as info:
+    with pytest.raises(
+        mj.ParameterError, match="larger than the 1000000 bytes a parameter file"
+    ) as info:
         mj.load_params(path, model="mh")
     assert str(path) in str(info.value)
 
