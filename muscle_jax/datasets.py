@@ -32,6 +32,7 @@ import numpy as np
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import DatasetError, ProtocolError
 from muscle_jax.files import display_path, open_input, read_input_bytes
+from muscle_jax.plausibility import Column, Scale, check_columns, muscle_scale
 from muscle_jax.protocols import Protocol, make_protocol
 
 #: The ``format`` string of a manifest this module reads and writes.
@@ -53,6 +54,8 @@ _UNITS: dict[str, tuple[str, dict[str, tuple[float, float]]]] = {
     "l_m": ("l_m_", {"mm": (1.0, 1.0), "m": (1000.0, 1.0)}),
     "force": ("force_", {"N": (1.0, 1.0), "mN": (1.0, 1000.0)}),
 }
+#: The quantities checked for plausibility, and their names in :mod:`muscle_jax.plausibility`.
+_CHECKED = {"time": "time", "l_m": "length", "force": "force"}
 #: The dimensionless stimulation column.
 _STIMULATION = "stimulation"
 #: The columns :func:`write_dataset` writes, and their number formats.
@@ -298,10 +301,13 @@ def _columns(header: list[str], where: str) -> dict[str, tuple[int, str, float, 
     return found
 
 
-def _read_rows(path: Path) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, str]]:
+def _read_rows(
+    path: Path,
+) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, str], dict[str, float]]:
     """The four required columns of a trial CSV, converted to s, mm, N (streamed row by row);
     the 1-based row number of each data row (rows holding only empty cells are skipped but
-    counted, as a spreadsheet shows them); and the column each quantity came from."""
+    counted, as a spreadsheet shows them); the column each quantity came from; and the factor
+    its unit was converted with."""
     where = display_path(path)
     data = {q: array.array("d") for q in ("time", "l_m", _STIMULATION, "force")}
     rows = array.array("q")
@@ -354,7 +360,8 @@ def _read_rows(path: Path) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str,
         raise DatasetError(f"{where}: header only, no data rows")
     arrays = {q: np.frombuffer(a, dtype=float) for q, a in data.items()}
     names = {q: f"column {c[0] + 1} {c[1]!r}" for q, c in columns.items()}
-    return arrays, np.frombuffer(rows, dtype=np.int64), names
+    factors = {q: c[2] / c[3] for q, c in columns.items()}
+    return arrays, np.frombuffer(rows, dtype=np.int64), names, factors
 
 
 def _uniform_step(time: np.ndarray) -> tuple[float, int | None]:
@@ -366,10 +373,11 @@ def _uniform_step(time: np.ndarray) -> tuple[float, int | None]:
     return step, (int(bad[0]) + 1 if bad.size else None)
 
 
-def _read_trial(path: Path) -> tuple[Protocol, np.ndarray]:
-    """A trial CSV as a validated :class:`Protocol` (s, mm) and its force (N)."""
+def _read_trial(path: Path, scale: Scale) -> tuple[Protocol, np.ndarray]:
+    """A trial CSV as a validated :class:`Protocol` (s, mm) and its force (N), each column
+    plausible for a muscle of ``scale`` (:mod:`muscle_jax.plausibility`)."""
     where = display_path(path)
-    data, rows, columns = _read_rows(path)
+    data, rows, columns, factors = _read_rows(path)
     t, l_m, stim = data["time"], data["l_m"], data[_STIMULATION]
 
     def fail(k: int, quantity: str, what: str) -> DatasetError:
@@ -400,6 +408,17 @@ def _read_trial(path: Path) -> tuple[Protocol, np.ndarray]:
         protocol = make_protocol(t, l_m, stim)
     except ProtocolError as exc:
         raise DatasetError(f"{where}: {exc}") from None
+    check_columns(
+        where,
+        DatasetError,
+        [
+            (
+                scale,
+                {c: Column(data[q], columns[q], factors[q]) for q, c in _CHECKED.items()},
+                any(stim > 0),
+            )
+        ],
+    )
     return protocol, data["force"]
 
 
@@ -434,7 +453,8 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     subjects = _parse_subjects(doc["subjects"], where)
     trials, files = [], [root / MANIFEST]
     for tid, subject, csv_path, info in _parse_trials(doc["trials"], subjects, root, where):
-        protocol, force = _read_trial(csv_path)
+        scale = muscle_scale(doc["muscle"], subjects.get(subject or ""), subject)
+        protocol, force = _read_trial(csv_path, scale)
         trials.append(Trial(tid, subject, protocol, force, info))
         files.append(csv_path)
     return Dataset(

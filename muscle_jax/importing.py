@@ -40,6 +40,7 @@ from muscle_jax.datasets import Dataset, Trial, _swap_in, write_dataset
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import DataImportError, ProtocolError
 from muscle_jax.files import atomic_open, check_inputs_kept, display_path, read_input_bytes
+from muscle_jax.plausibility import Column, Scale, check_columns, muscle_scale
 from muscle_jax.protocols import make_protocol
 from muscle_jax.stimulation import (
     AGREEMENT_SAMPLES,
@@ -215,6 +216,7 @@ class WideTable:
       trials: the trials in column order, by label.
       sample_dt: the sample interval (s).
       sha256: the file's SHA-256 (hex).
+      factors: per column name, the factor its unit is converted to s, N or mm with.
     """
 
     path: Path
@@ -224,6 +226,7 @@ class WideTable:
     trials: dict[str, WideTrial]
     sample_dt: float
     sha256: str
+    factors: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -477,7 +480,8 @@ def read_wide_csv(
         trials[f.label] = WideTrial(
             f.label, data[f.index], data[ln.index], f.name, ln.name, f.index + 1, ln.index + 1
         )
-    return WideTable(path, time, row_numbers, time_col.name, trials, dt, digest)
+    factors = {c.name: c.factor for c in columns}
+    return WideTable(path, time, row_numbers, time_col.name, trials, dt, digest, factors)
 
 
 def _drop_repeats(
@@ -1261,6 +1265,25 @@ def _check_lengths(
             )
 
 
+def _check_units(prepared: Sequence[_Prepared], mapping: ImportMapping, table: WideTable) -> None:
+    """Refuse columns implausible for the muscle by a unit factor (:mod:`muscle_jax.plausibility`;
+    a length column as the MTC length it gives)."""
+    f = table.factors
+    time = Column(table.time, repr(table.time_column), f[table.time_column])
+    trials: list[tuple[Scale | None, dict[str, Column], bool]] = [(None, {"time": time}, False)]
+    for p in prepared:
+        tm, w = p.mapping, p.wide
+        named = {"force": (p.force, w.force_number, w.force_column)}
+        if tm.length_mm is None:
+            named["length"] = (p.length_file, w.length_number, w.length_column)
+        columns = {q: Column(v, f"column {n} {c!r}", f[c]) for q, (v, n, c) in named.items()}
+        scale = muscle_scale(mapping.muscle, mapping.subjects.get(tm.subject or ""), tm.subject)
+        trials.append((scale, columns, tm.is_stimulated))
+    check_columns(
+        display_path(table.path), DataImportError, trials, offset_mm=mapping.length_offset_mm
+    )
+
+
 def smooth_length(length: np.ndarray, width: int) -> np.ndarray:
     """Centred moving average of ``width`` samples (odd), the ends held at their first and last
     value: zero phase, so a ramp keeps its timing and slope, and constant stretches are returned
@@ -1319,6 +1342,7 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
     ]
     if not prepared:
         raise DataImportError(f"{where}: every trial is excluded; nothing to import")
+    _check_units(prepared, mapping, table)
     on_s, off_s, on = _infer(prepared, mapping, table, report)
     if math.isfinite(on_s):
         _check_lengths(prepared, on, table, report)
