@@ -404,10 +404,6 @@ def _read_trial(path: Path, scale: Scale) -> tuple[Protocol, np.ndarray]:
     if non_positive.size:
         k = int(non_positive[0])
         raise fail(k, "l_m", f"MTC length {l_m[k]:g} mm is not positive")
-    try:
-        protocol = make_protocol(t, l_m, stim)
-    except ProtocolError as exc:
-        raise DatasetError(f"{where}: {exc}") from None
     check_columns(
         where,
         DatasetError,
@@ -419,6 +415,10 @@ def _read_trial(path: Path, scale: Scale) -> tuple[Protocol, np.ndarray]:
             )
         ],
     )
+    try:
+        protocol = make_protocol(t, l_m, stim)
+    except ProtocolError as exc:
+        raise DatasetError(f"{where}: {exc}") from None
     return protocol, data["force"]
 
 

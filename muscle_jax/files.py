@@ -177,6 +177,10 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
+def _article(word: str) -> str:
+    return "an" if word[:1] in "aeiou" else "a"
+
+
 def _reason(exc: Exception) -> str:
     return exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
 
@@ -203,14 +207,15 @@ def open_input(
     ``error`` too, never :class:`OSError`.
     """
     where = display_path(path)
+    a = _article(what)
 
     def check(info: os.stat_result) -> None:
         if not stat.S_ISREG(info.st_mode):
-            raise error(f"{where}: {_kind(info.st_mode)}, not a file: a {what} must be a file")
+            raise error(f"{where}: {_kind(info.st_mode)}, not a file: {a} {what} must be a file")
         if info.st_size > limit:
             raise error(
                 f"{where}: file is {_size_text(info.st_size)}, larger than the "
-                f"{_size_text(limit, limit=True)} a {what} may have"
+                f"{_size_text(limit, limit=True)} {a} {what} may have"
             )
 
     try:
@@ -241,6 +246,7 @@ def read_input_bytes(
             raise error(f"{where}: cannot read {what} ({_reason(exc)})") from None
     if len(raw) > limit:
         raise error(
-            f"{where}: file is larger than the {_size_text(limit, limit=True)} a {what} may have"
+            f"{where}: file grew past the {_size_text(limit, limit=True)} {_article(what)} {what} "
+            "may have while it was read"
         )
     return raw

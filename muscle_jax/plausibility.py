@@ -162,8 +162,11 @@ def time_problem(time: np.ndarray, *, column: str, factor: float) -> str | None:
     time = np.asarray(time, dtype=float)
     if time.size < 2:
         return None
-    dt = float(np.median(np.diff(time)))
-    duration = float(time[-1] - time[0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        dt = float(np.median(np.diff(time)))
+        duration = float(time[-1] - time[0])
+    if not (math.isfinite(duration) and dt > 0):
+        return None  # steps that overflow or do not advance: the caller's own checks refuse them
     lo, hi = SAMPLE_INTERVAL_S
 
     def fits(scale: float) -> bool:
@@ -197,7 +200,8 @@ def length_problem(
     lo, hi = scale.l_mtc[0] / LENGTH_FACTOR, scale.l_mtc[1] * LENGTH_FACTOR
 
     def fits(s: float) -> bool:
-        l_m = offset_mm + change * s
+        with np.errstate(over="ignore"):  # a huge value read in a smaller unit: out of band
+            l_m = offset_mm + change * s
         return bool(np.all((l_m >= lo) & (l_m <= hi)))
 
     if change.size == 0 or fits(1.0):
