@@ -215,3 +215,35 @@ def test_input_reader_bounds_the_size(tmp_path):
     assert files.read_input_bytes(path, limit=11, **kwargs) == b"x" * 11
     with pytest.raises(mj.MuscleJaxError, match=r"f: file is 11 bytes, larger than the 10 bytes a"):
         files.read_input_bytes(path, limit=10, **kwargs)
+
+
+@pytest.mark.parametrize("which", ["mapping", "export"])
+def test_cli_import_of_a_fifo_exits_2_with_one_line(tmp_path, capsys, which):
+    from muscle_jax.cli import main
+
+    export, mapping = tmp_path / "e.csv", tmp_path / "m.json"
+    export.write_text("Time (s),F1 (N),L1 (mm)\n0,0.1,0\n0.001,0.2,0\n")
+    mapping.write_text(
+        json.dumps(
+            {
+                "format": "muscle-jax-import/1",
+                "muscle": "m",
+                "provenance": "p",
+                "length_offset_mm": 50.0,
+                "trials": [{"trial": "1", "id": "a", "role": "passive"}],
+            }
+        )
+    )
+    fifo = export if which == "export" else mapping
+    fifo.unlink()
+    os.mkfifo(fifo)
+    status: list[int] = []
+    argv = ["import", str(export), "--mapping", str(mapping), "--out", str(tmp_path / "o")]
+    assert _within_limit(lambda: status.append(main(argv)), fifo) is None
+    err = capsys.readouterr().err
+    assert status == [2]
+    what = "an export" if which == "export" else "a mapping file"
+    assert (
+        err
+        == f"muscle-jax: error: {fifo}: a FIFO (named pipe), not a file: {what} must be a file\n"
+    )
