@@ -182,11 +182,12 @@ def _trial_file(root: Path, file: Any, where: str) -> Path:
         )
     path = root / rel
     try:
-        if not path.resolve().is_relative_to(root.resolve()):
-            raise DatasetError(f"{where}: file {file!r} leads outside the dataset folder")
+        inside = path.resolve().is_relative_to(root.resolve())
         found = os.path.lexists(path)
     except (OSError, ValueError) as exc:  # NUL bytes, unencodable or over-long names
         raise DatasetError(f"{where}: file {file!r} is not a usable file name ({exc})") from None
+    if not inside:
+        raise DatasetError(f"{where}: file {file!r} leads outside the dataset folder")
     if not found:
         raise DatasetError(f"{where}: file {file!r} not found in {display_path(root)}")
     return path

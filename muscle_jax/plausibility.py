@@ -31,12 +31,7 @@ from muscle_jax.params import load_params
 UNITS: dict[str, dict[str, tuple[float, str]]] = {
     "time": {"µs": (1e-6, "microseconds"), "ms": (1e-3, "milliseconds"), "s": (1.0, "seconds")},
     "length": {"µm": (1e-3, "micrometres"), "mm": (1.0, "millimetres"), "m": (1e3, "metres")},
-    "force": {
-        "µN": (1e-6, "micronewtons"),
-        "mN": (1e-3, "millinewtons"),
-        "N": (1.0, "newtons"),
-        "kN": (1e3, "kilonewtons"),
-    },
+    "force": {"µN": (1e-6, "micronewtons"), "mN": (1e-3, "millinewtons"), "N": (1.0, "newtons")},
 }
 #: Sample interval of a recording (s): 20 Hz to 50 kHz. The active state rises in 5-15 ms
 #: (model spec, section 2), so a slower recording cannot show a contraction; muscle force and

@@ -247,3 +247,13 @@ def test_cli_import_of_a_fifo_exits_2_with_one_line(tmp_path, capsys, which):
         err
         == f"muscle-jax: error: {fifo}: a FIFO (named pipe), not a file: {what} must be a file\n"
     )
+
+
+def test_trial_csv_symlink_leading_outside_is_named_once(tmp_path):
+    """A dangling symlink to a file outside the folder: one message, not one nested in another."""
+    root = _dataset(tmp_path / "ds")
+    (root / "t1.csv").unlink()
+    (root / "t1.csv").symlink_to(tmp_path / "gone.csv")
+    message = _refused(lambda: mj.load_dataset(root), mj.DatasetError)
+    where = f"{root / 'manifest.json'}: trial 1 ('t1')"
+    assert message == f"{where}: file 't1.csv' leads outside the dataset folder"
