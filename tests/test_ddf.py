@@ -330,13 +330,14 @@ def test_non_regular_paths_refused_without_opening(tmp_path):
     previous = signal.signal(signal.SIGALRM, hung)
     signal.alarm(5)
     try:
-        assert _message(fifo) == f"{fifo}: not a regular file (a FIFO)"
+        expected = f"{fifo}: a FIFO (named pipe), not a file: a .ddf file must be a file"
+        assert _message(fifo) == expected
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
-    assert _message(tmp_path) == f"{tmp_path}: not a regular file (a folder)"
+    assert _message(tmp_path) == f"{tmp_path}: a folder, not a file: a .ddf file must be a file"
     missing = tmp_path / "missing.ddf"
-    assert _message(missing) == f"{missing}: cannot read (No such file or directory)"
+    assert _message(missing) == f"{missing}: cannot read .ddf file (No such file or directory)"
 
 
 def test_empty_large_and_binary_files_refused(tmp_path, monkeypatch):
@@ -355,7 +356,7 @@ def test_empty_large_and_binary_files_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(ddf, "MAX_DDF_BYTES", 300_000)
     path = WL / "workloop.ddf"
     assert _message(path) == (
-        f"{path}: file is 0.325744 MB, larger than the 0.3 MB a .ddf file may have"
+        f"{path}: file is 325744 bytes, larger than the 300000 bytes a .ddf file may have"
     )
 
 

@@ -28,7 +28,6 @@ import math
 import numbers
 import os
 import re
-import stat
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from muscle_jax.errors import DataImportError
+from muscle_jax.files import read_input_bytes
 
 #: Largest ``.ddf`` file read (bytes), as for a CSV export (``importing.MAX_CSV_BYTES``).
 MAX_DDF_BYTES = 200_000_000
@@ -336,40 +336,12 @@ def _quote(text: str) -> str:
     return repr(text if len(text) <= _QUOTE_LIMIT else text[:_QUOTE_LIMIT] + "...")
 
 
-def _regular_file_size(path: Path, where: str) -> int:
-    """The size (bytes) of the regular file at ``path``, checked with ``os.stat`` before anything
-    opens it, so that a FIFO (which would block ``open``), a device or a folder is refused."""
-    try:
-        info = os.stat(path)
-    except OSError as exc:
-        raise DataImportError(f"{where}: cannot read ({exc.strerror or exc})") from None
-    if not stat.S_ISREG(info.st_mode):
-        kind = (
-            "a folder"
-            if stat.S_ISDIR(info.st_mode)
-            else "a FIFO"
-            if stat.S_ISFIFO(info.st_mode)
-            else "a device or socket"
-        )
-        raise DataImportError(f"{where}: not a regular file ({kind})")
-    return info.st_size
-
-
 def _read_lines(path: Path, where: str) -> list[str]:
-    """The file's lines (``\\n`` or ``\\r\\n`` ends), at most :data:`MAX_DDF_BYTES` read; the
-    text is UTF-8 (a byte-order mark allowed) or, failing that, Latin-1, as Windows writes
-    ``µ``."""
-    limit = f"larger than the {MAX_DDF_BYTES / 1e6:g} MB a .ddf file may have"
-    size = _regular_file_size(path, where)
-    if size > MAX_DDF_BYTES:
-        raise DataImportError(f"{where}: file is {size / 1e6:g} MB, {limit}")
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_DDF_BYTES + 1)
-    except OSError as exc:
-        raise DataImportError(f"{where}: cannot read ({exc.strerror or exc})") from None
-    if len(raw) > MAX_DDF_BYTES:
-        raise DataImportError(f"{where}: file is {limit}")
+    """The file's lines (``\\n`` or ``\\r\\n`` ends), read by
+    :func:`muscle_jax.files.read_input_bytes` (a regular file only, at most
+    :data:`MAX_DDF_BYTES`); the text is UTF-8 (a byte-order mark allowed) or, failing that,
+    Latin-1, as Windows writes ``µ``."""
+    raw = read_input_bytes(path, what=".ddf file", limit=MAX_DDF_BYTES, error=DataImportError)
     if not raw.strip():
         raise DataImportError(f"{where}: empty file")
     if b"\x00" in raw:
