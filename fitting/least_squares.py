@@ -24,7 +24,6 @@ scales and the tolerance are arguments and the trial ids are blanked.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from functools import partial
 from typing import Any, NamedTuple
@@ -34,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from fitting.loss import residuals
+from fitting.loss import anonymous, residuals
 from fitting.transforms import Transform
 
 #: Consecutive rejected trial points (each shrinking the trust region by 4, so by 4**15 = 2**30,
@@ -88,7 +87,7 @@ def lm_init(Z, *, params, batches, model, transform: Transform, dt, mesh=None) -
     :func:`lm_step` evaluates the residuals and Jacobian at ``Z`` and accepts it)."""
     scales = jnp.asarray(transform.scales, float)
     static = _static(model, transform, dt, mesh)
-    leaves = _compiled_init(jnp.asarray(Z), scales, params, _anonymous(batches), **static)
+    leaves = _compiled_init(jnp.asarray(Z), scales, params, anonymous(batches), **static)
     return LMState(leaves, jnp.zeros(Z.shape[0], bool))
 
 
@@ -116,17 +115,11 @@ def lm_step(
         jnp.asarray(transform.scales, float),
         jnp.asarray(tol, float),
         params,
-        _anonymous(batches),
+        anonymous(batches),
         **_static(model, transform, dt, mesh),
     )
     Z_new, leaves, terminated, f, g, rejections, ok = out
     return LMStep(Z_new, LMState(leaves, terminated), f, g, rejections, ok)
-
-
-def _anonymous(batches):
-    """The batches with their trial ids blanked (static, and unused by the residuals), so that
-    fits on other trials of the same shape reuse the compiled step."""
-    return [dataclasses.replace(b, ids=("",) * len(b.ids)) for b in batches]
 
 
 def _static(model, transform: Transform, dt, mesh) -> dict[str, Any]:

@@ -16,8 +16,8 @@ in, and the mask; ``s_i`` is 1 N, or the trial's peak measured force when normal
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import jax
@@ -38,7 +38,7 @@ from muscle_jax.sweep import sweep
 BUCKET_RATIO = 1.5
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class TrialBatch:
     """Trials of similar length, padded and stacked.
 
@@ -50,6 +50,8 @@ class TrialBatch:
       scale: per-trial force scale, N (1, or the peak measured force when normalised).
       muscles: the trials' element constants (subject overrides applied), leaves ``(trials,)``.
       ids: trial ids (static).
+      overrides: ``(subject id, element constants it overrides)`` of each subject with trials in
+        the batch (static), for :func:`check_free_overrides`.
     """
 
     protocols: Protocol
@@ -59,6 +61,7 @@ class TrialBatch:
     scale: jnp.ndarray
     muscles: Muscle
     ids: tuple[str, ...]
+    overrides: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     @property
     def n_samples(self) -> int:
@@ -69,7 +72,7 @@ class TrialBatch:
 jax.tree_util.register_dataclass(
     TrialBatch,
     data_fields=["protocols", "force", "mask", "weights", "scale", "muscles"],
-    meta_fields=["ids"],
+    meta_fields=["ids", "overrides"],
 )
 
 
@@ -139,9 +142,42 @@ def make_batches(
                 scale=jnp.asarray(scale),
                 muscles=stacked,
                 ids=tuple(t.id for t in group),
+                overrides=tuple(
+                    (sid, tuple(sorted(dataset.subjects[sid])))
+                    for sid in sorted({t.subject for t in group if t.subject is not None})
+                ),
             )
         )
     return batches
+
+
+def anonymous(batches: Sequence[TrialBatch]) -> list[TrialBatch]:
+    """The batches with their static trial ids and subjects blanked (the loss and residuals do
+    not use them), so that fits on other trials of the same shape reuse compiled functions."""
+    return [dataclasses.replace(b, ids=("",) * len(b.ids), overrides=()) for b in batches]
+
+
+def check_free_overrides(batches: Sequence[TrialBatch], free: Sequence[str]) -> None:
+    """Refuse free element constants that a subject of the batches overrides.
+
+    A fitted constant is one value shared by every trial (:func:`batch_params`), while
+    ``predict`` on the fit's constants applies each subject's overrides again
+    (:func:`muscle_jax.datasets.subject_muscle`): the two would simulate different muscles.
+    """
+    setters: dict[str, set[str]] = {}
+    for b in batches:
+        for subject, names in b.overrides:
+            for name in set(names) & set(free):
+                setters.setdefault(name, set()).add(subject)
+    if setters:
+        name = sorted(setters)[0]
+        subjects = ", ".join(repr(s) for s in sorted(setters[name]))
+        raise MuscleJaxError(
+            f"cannot fit {name}: subject(s) {subjects} of the dataset set it, and a subject's "
+            f"value would replace the fitted one when its constants are used; remove {name} "
+            "from those subjects in the manifest, or fit only trials of subjects that do not "
+            "set it (--trials)"
+        )
 
 
 def batch_params(params: Params, batch: TrialBatch, values: Mapping[str, jnp.ndarray]) -> Params:

@@ -15,9 +15,7 @@ last good point. The loop state can be checkpointed after every step and resumed
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import hashlib
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -32,13 +30,13 @@ import optax
 from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
+from fitting.checkpoints import Loop, fingerprint, load_checkpoint, save_checkpoint
 from fitting.gradients import value_and_grad
 from fitting.least_squares import MAX_REJECTIONS, LMState, lm_init, lm_step, lm_tolerance
-from fitting.loss import TrialBatch, errors_of, weighted_loss
+from fitting.loss import TrialBatch, anonymous, check_free_overrides, errors_of, weighted_loss
 from fitting.transforms import Transform, make_transform
 from fitting.uncertainty import Uncertainty, simulate_with_jacobian, uncertainty
 from muscle_jax.errors import MuscleJaxError
-from muscle_jax.files import atomic_open
 from muscle_jax.models import Params
 from muscle_jax.params import params_to_values, with_values
 from muscle_jax.sharding import check_mesh
@@ -98,7 +96,9 @@ def fit(
       model: ``"h"``, ``"mh"`` or ``"ed"``.
       params: the starting and fixed constants.
       batches: from :func:`fitting.loss.make_batches`.
-      free: names of the constants to fit (element or history constants).
+      free: names of the constants to fit (element or history constants; not an element
+        constant that a subject of the batches overrides, see
+        :func:`fitting.loss.check_free_overrides`).
       optimizer: ``"lbfgs"`` (with a backtracking line search), ``"adam"`` (cosine-decayed
         ``learning_rate``, 0.05 unless given) or ``"lm"`` (optimistix's Levenberg-Marquardt on the
         residuals, :mod:`fitting.least_squares`; takes neither ``learning_rate`` nor
@@ -112,8 +112,10 @@ def fit(
         (3 unless given) successive steps; for ``"lm"``, the solver's ``rtol = atol = sqrt(ftol)``.
       progress: ``True`` for a progress bar on stderr, or a callable ``(step, best_loss)``.
       checkpoint: a file to which the optimiser state is written after every step (atomically).
-      resume: continue from ``checkpoint`` if it holds a checkpoint of this same fit; the result
-        is the same as that of an uninterrupted run.
+      resume: continue from ``checkpoint`` if it holds a checkpoint of this same fit (the same
+        model, constants, data, options and code: :mod:`fitting.checkpoints`); the result is the
+        same as that of an uninterrupted run. A checkpoint of another fit, or a file that is no
+        checkpoint, raises :class:`~fitting.checkpoints.CheckpointError` saying which.
       mesh: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis: every batch's trials are split
         across its devices (:mod:`muscle_jax.sharding`; on several hosts every process runs the
         same ``fit`` call, docs/scaling.md).
@@ -128,6 +130,7 @@ def fit(
         raise MuscleJaxError(f"unknown constant(s) {unknown} for model {m.name!r}")
     if len(set(free)) != len(free):
         raise MuscleJaxError(f"a constant is named twice in {list(free)}")
+    check_free_overrides(batches, free)
     if steps < 1 or starts < 1:
         raise MuscleJaxError("steps and starts must be at least 1")
     if optimizer not in OPTIMIZERS:
@@ -152,6 +155,13 @@ def fit(
         raise MuscleJaxError(str(exc)) from None
     rng = np.random.default_rng(seed)
     Z = np.stack([z0] + [z0 + rng.normal(0.0, START_SPREAD, len(z0)) for _ in range(starts - 1)])
+    opt = (optimizer, 0.05 if learning_rate is None else learning_rate, steps)
+    stops = (gtol, ftol, 3 if patience is None else patience)
+    fp: dict[str, Any] = {}
+    if checkpoint is not None:
+        options = {"optimizer": opt[0], "learning_rate": opt[1], "steps": steps}
+        options |= {"gtol": gtol, "ftol": ftol, "patience": stops[2], "dt": dt, "seed": seed}
+        fp = fingerprint(m.name, params, batches, transform, Z, options)
     t0 = time.perf_counter()
     z_best, history, losses, converged, n_steps, message = _run(
         m.name,
@@ -159,11 +169,11 @@ def fit(
         batches,
         transform,
         Z,
-        opt=(optimizer, 0.05 if learning_rate is None else learning_rate, steps),
-        stops=(gtol, ftol, 3 if patience is None else patience),
+        opt=opt,
+        stops=stops,
         dt=dt,
         progress=progress,
-        checkpoint=None if checkpoint is None else (checkpoint, resume),
+        checkpoint=None if checkpoint is None else (Path(checkpoint), resume, fp),
         mesh=mesh,
     )
     values = [float(v) for v in transform.to_values(jnp.asarray(z_best))]
@@ -203,6 +213,7 @@ def evaluate(
     all, and the Gauss-Newton uncertainty of the ``free`` constants, from one forward-mode pass
     (``mesh``: split across its devices)."""
     free = tuple(free)
+    check_free_overrides(batches, free)
     values = {n: params_to_values(params)[n] for n in free}
     t0 = time.perf_counter()
     n_samples = sum(b.n_samples for b in batches)
@@ -234,77 +245,6 @@ def evaluate(
     )
 
 
-class _Loop(NamedTuple):
-    """Everything the optimisation loop carries from step to step (and a checkpoint holds)."""
-
-    n: int
-    Z: np.ndarray
-    f: np.ndarray
-    g: np.ndarray
-    done: np.ndarray
-    quiet: np.ndarray
-    failed: np.ndarray
-    history: list[float]
-    state: Any
-
-
-def _fingerprint(model, batches, transform: Transform, Z0, opt, stops, dt) -> str:
-    """A digest of everything that determines a fit's path, so that a checkpoint is resumed
-    only by the same fit."""
-    h = hashlib.sha256()
-    h.update(repr((model, transform, opt, stops, dt)).encode())
-    h.update(np.ascontiguousarray(Z0, dtype=float).tobytes())
-    for b in batches:
-        for leaf in jax.tree_util.tree_leaves(b):
-            h.update(np.ascontiguousarray(np.asarray(leaf, dtype=float)).tobytes())
-    return h.hexdigest()
-
-
-def _save_checkpoint(path: Path, loop: _Loop, fingerprint: str) -> None:
-    leaves = jax.tree_util.tree_leaves(loop.state)
-    arrays: dict[str, Any] = {f"state_{i}": np.asarray(x) for i, x in enumerate(leaves)}
-    arrays |= {
-        "fingerprint": np.asarray(fingerprint),
-        "n": np.asarray(loop.n),
-        "Z": loop.Z,
-        "f": loop.f,
-        "g": loop.g,
-        "done": loop.done,
-        "quiet": loop.quiet,
-        "failed": loop.failed,
-        "history": np.asarray(loop.history, dtype=float),
-    }
-    with atomic_open(path, binary=True) as fh:
-        np.savez(fh, **arrays)
-
-
-def _load_checkpoint(path: Path, template_state, fingerprint: str) -> _Loop:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if str(data["fingerprint"]) != fingerprint:
-                raise MuscleJaxError(
-                    f"{path}: the checkpoint belongs to a different fit (data, constants or "
-                    "options differ); run without --resume to start afresh"
-                )
-            leaves, treedef = jax.tree_util.tree_flatten(template_state)
-            state = jax.tree_util.tree_unflatten(
-                treedef, [jnp.asarray(data[f"state_{i}"]) for i in range(len(leaves))]
-            )
-            return _Loop(
-                n=int(data["n"]),
-                Z=np.asarray(data["Z"]),
-                f=np.asarray(data["f"]),
-                g=np.asarray(data["g"]),
-                done=np.asarray(data["done"]),
-                quiet=np.asarray(data["quiet"]),
-                failed=np.asarray(data["failed"]),
-                history=[float(x) for x in data["history"]],
-                state=state,
-            )
-    except (OSError, ValueError, KeyError) as exc:
-        raise MuscleJaxError(f"{path}: not a usable fit checkpoint ({exc})") from None
-
-
 def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt, mesh=None):
     """Loss and gradient at every start's ``z`` (leading axis), in forward mode for up to
     :data:`~fitting.gradients.FORWARD_MODE_MAX_FREE` free constants and in reverse mode beyond
@@ -314,12 +254,11 @@ def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt, mesh
     :class:`~fitting.loss.TrialBatch`, unused by the loss) are blanked, so a second fit of the same
     shape, from any start and on any trials, reuses the compiled function."""
     scales = jnp.asarray(transform.scales, float)
-    anonymous = [dataclasses.replace(b, ids=("",) * len(b.ids)) for b in batches]
     return _compiled_value_and_grad(
         Z,
         scales,
         params=params,
-        batches=anonymous,
+        batches=anonymous(batches),
         model=model,
         names=transform.names,
         kinds=transform.kinds,
@@ -362,9 +301,10 @@ def _run(
     optax's Adam with a cosine-decayed learning rate. Either way a trial step to a NaN or inf loss
     is halved until the loss is finite again; a start for which no halving helps stops at its last
     good point. Levenberg-Marquardt: one compiled optimistix step per trial point for every start
-    together (:mod:`fitting.least_squares`). ``checkpoint`` is ``(path, resume)`` or ``None``: the
-    loop state is written there after every step, and with ``resume`` a checkpoint of the same fit
-    is continued. ``mesh`` (or ``None``) splits every batch's trials across its devices.
+    together (:mod:`fitting.least_squares`). ``checkpoint`` is ``(path, resume, fingerprint)`` or
+    ``None``: the loop state is written to ``path`` after every step, and with ``resume`` a
+    checkpoint there of the same fit (:func:`fitting.checkpoints.fingerprint`) is continued.
+    ``mesh`` (or ``None``) splits every batch's trials across its devices.
     """
     optimizer, learning_rate, steps = opt
     gtol, ftol, patience = stops
@@ -384,7 +324,7 @@ def _run(
             out = lm(Z, state0, np.ones(len(Z), bool))
             return out.f, out.g, out.state
 
-        def advance(loop: _Loop) -> _Loop:
+        def advance(loop: Loop) -> Loop:
             return _lm_step(loop, lm, gtol)
 
     else:
@@ -398,7 +338,7 @@ def _run(
             f, g = value_and_grad(jnp.asarray(Z))
             return f, g, state0
 
-        def advance(loop: _Loop) -> _Loop:
+        def advance(loop: Loop) -> Loop:
             restart = None
             if optimizer == "lbfgs":
                 state, restart = _restart_lbfgs(solver, loop)
@@ -406,10 +346,9 @@ def _run(
             return _step(loop, value_and_grad, direction, sign, optimizer, stops, restart)
 
     k = Z.shape[0]
-    fingerprint = _fingerprint(model, batches, transform, Z, opt, stops, dt)
-    path = Path(checkpoint[0]) if checkpoint else None
-    if path is not None and checkpoint[1] and path.exists():
-        loop = _load_checkpoint(path, state0, fingerprint)
+    path, resume, fp = checkpoint if checkpoint else (None, False, {})
+    if path is not None and resume and path.exists():
+        loop = load_checkpoint(path, state0, fp)
     else:
         f, g, state = first()
         f, g = np.asarray(f), np.asarray(g)
@@ -419,7 +358,7 @@ def _run(
         done = ~finite
         if optimizer == "lm":
             done |= np.asarray(state.terminated) | (np.linalg.norm(g, axis=1) < gtol)
-        loop = _Loop(
+        loop = Loop(
             n=0,
             Z=np.asarray(Z, dtype=float),
             f=f,
@@ -436,7 +375,7 @@ def _run(
         while loop.n < steps and not np.all(loop.done):
             loop = advance(loop)
             if path is not None:
-                _save_checkpoint(path, loop, fingerprint)
+                save_checkpoint(path, loop, fp)
             bar.update(1)
             bar.set_postfix(loss=f"{loop.history[-1]:.4g}")
             if callable(progress):
@@ -465,7 +404,7 @@ def _run(
     return loop.Z[i], loop.history, [float(x) for x in f], converged, loop.n, message
 
 
-def _lm_step(loop: _Loop, lm, gtol) -> _Loop:
+def _lm_step(loop: Loop, lm, gtol) -> Loop:
     """One Levenberg-Marquardt trial point of every start that is not done. ``quiet`` counts the
     trial points rejected since the last accepted one; a start fails after
     :data:`~fitting.least_squares.MAX_REJECTIONS` of them or a failed linear solve, and stops when
@@ -482,10 +421,10 @@ def _lm_step(loop: _Loop, lm, gtol) -> _Loop:
     small_grad = np.linalg.norm(g, axis=1) < gtol
     done = loop.done | failed | np.asarray(state.terminated) | small_grad
     history = [*loop.history, float(np.min(np.where(np.isfinite(f), f, np.inf)))]
-    return _Loop(loop.n + 1, Z, f, g, done, rejections, failed, history, state)
+    return Loop(loop.n + 1, Z, f, g, done, rejections, failed, history, state)
 
 
-def _restart_lbfgs(solver, loop: _Loop):
+def _restart_lbfgs(solver, loop: Loop):
     """The L-BFGS state, restarted for every start whose last step had no positive curvature.
 
     L-BFGS assumes ``s . y > 0`` for the step ``s`` and gradient change ``y`` it stores; where the
@@ -505,7 +444,7 @@ def _restart_lbfgs(solver, loop: _Loop):
     return jax.tree_util.tree_map(partial(_keep, restart), fresh, state), restart
 
 
-def _step(loop: _Loop, value_and_grad, direction, sign, optimizer, stops, restart=None) -> _Loop:
+def _step(loop: Loop, value_and_grad, direction, sign, optimizer, stops, restart=None) -> Loop:
     """One optimiser step of every start that is not done; the starts in ``restart`` take a
     unit steepest-descent step (see :func:`_restart_lbfgs`)."""
     gtol, ftol, patience = stops
@@ -528,7 +467,7 @@ def _step(loop: _Loop, value_and_grad, direction, sign, optimizer, stops, restar
     failed = loop.failed | (~accept & ~loop.done)
     done = loop.done | failed | small_grad | (quiet >= patience)
     history = [*loop.history, float(np.min(np.where(np.isfinite(f), f, np.inf)))]
-    return _Loop(loop.n + 1, Z, f, g, done, quiet, failed, history, state)
+    return Loop(loop.n + 1, Z, f, g, done, quiet, failed, history, state)
 
 
 #: Armijo constant and the most halvings of the line search.

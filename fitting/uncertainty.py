@@ -16,7 +16,6 @@ standard error is infinite: the value found is not a result.
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 from typing import NamedTuple
 
@@ -24,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fitting.loss import predict, residuals_of
+from fitting.loss import anonymous, predict, residuals_of
 from muscle_jax.sharding import gather
 
 MAX_CONDITION = 1e10
@@ -60,10 +59,9 @@ def simulate_with_jacobian(model, params, batches, names, values, *, dt, mesh=No
     constants ``names`` at ``values``, from one compiled forward-mode pass (one tangent per
     constant), compiled once per model, constants named, batch shapes, ``dt`` and ``mesh`` (which
     splits every batch's trials across its devices, as for the loss)."""
-    anonymous = [dataclasses.replace(b, ids=("",) * len(b.ids)) for b in batches]
     theta = jnp.asarray(values, float)
     forces, res, J = _simulate_with_jacobian(
-        theta, params, anonymous, model=model, names=tuple(names), dt=dt, mesh=mesh
+        theta, params, anonymous(batches), model=model, names=tuple(names), dt=dt, mesh=mesh
     )
     return forces, np.asarray(gather(res)), np.asarray(gather(J))
 
