@@ -16,8 +16,10 @@ With a dataset of several muscles, a stage uses the matching trial of every musc
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import MuscleJaxError
@@ -85,6 +87,12 @@ def stage_trials(dataset: Dataset, stage: Stage) -> Dataset:
     return dataclasses.replace(dataset, trials=trials)
 
 
+def stage_checkpoints(model: str, checkpoint: str | os.PathLike) -> list[Path]:
+    """The checkpoint file of each stage of :func:`paper_recipe` (``<checkpoint>.stage<i>``),
+    so that a caller can remove exactly the files a recipe run wrote."""
+    return [Path(f"{checkpoint}.stage{i}") for i in range(len(paper_recipe(model)))]
+
+
 def run_recipe(
     model: str,
     params,
@@ -100,18 +108,22 @@ def run_recipe(
     (constants of every stage; loss and RMSE over all trials the stages used, unnormalised;
     standard errors of all the recipe's constants jointly, at the final point) and the result
     of each stage. With ``checkpoint`` (a path), stage ``i`` checkpoints to ``<path>.stage<i>``
-    (see :func:`fitting.optimize.fit`)."""
+    (:func:`stage_checkpoints`; see :func:`fitting.optimize.fit`): each stage's fingerprint holds
+    the constants the stages before it found, so a resumed recipe continues a stage only from the
+    same starting point."""
     from fitting.loss import make_batches
     from fitting.optimize import evaluate, fit
 
     stages = paper_recipe(model)
+    checkpoints = (
+        [None] * len(stages) if checkpoint is None else stage_checkpoints(model, checkpoint)
+    )
     results = []
     used: dict[str, Trial] = {}
     for i, stage in enumerate(stages):
         data = stage_trials(dataset, stage)
         used.update({t.id: t for t in data.trials})
         batches = make_batches(data, params, normalise=stage.normalise)
-        stage_checkpoint = None if checkpoint is None else f"{checkpoint}.stage{i}"
         result = fit(
             model,
             params,
@@ -119,7 +131,7 @@ def run_recipe(
             stage.free,
             dt=dt,
             progress=progress,
-            checkpoint=stage_checkpoint,
+            checkpoint=checkpoints[i],
             resume=resume,
             **fit_options,
         )

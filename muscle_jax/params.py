@@ -150,6 +150,14 @@ def _values(source: str | os.PathLike, seen: tuple[str, ...] = ()) -> tuple[dict
     return values, model, where
 
 
+def params_provenance(source: str | os.PathLike) -> dict[str, Any]:
+    """The ``provenance`` object of a set's own file or built-in set (``{}`` where it has none),
+    for instance the ``dt_s`` and ``trials`` that ``muscle-jax fit`` records in its
+    ``params.json``."""
+    provenance = _read(source)[0].get("provenance")
+    return provenance if isinstance(provenance, dict) else {}
+
+
 def parameter_files(source: str | os.PathLike) -> list[Path]:
     """The files a set given by name or path is read from: the file and each file its ``base``
     chain names (none for a built-in set). Call it on a set that loads (:func:`load_params`)."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from fitting.loss import make_batches
 from fitting.optimize import FitResult, fit
-from fitting.recipes import PAPER_RECIPES, run_recipe
+from fitting.recipes import PAPER_RECIPES, run_recipe, stage_checkpoints
 from muscle_jax.cli.options import (
     UsageError,
     add_cores,
@@ -86,7 +86,8 @@ def add_parser(commands) -> None:
         "--resume",
         action="store_true",
         help="continue an interrupted fit from its checkpoint (.<out>.checkpoint beside the "
-        "output folder, written after every step) to the result it would have reached",
+        "output folder, written after every step) to the result it would have reached; a "
+        "checkpoint of another fit (other constants, data, options or code) is refused",
     )
     parser.add_argument("--json", action="store_true", help="print fit.json on stdout too")
     add_cores(parser)
@@ -156,6 +157,9 @@ def run(args: argparse.Namespace) -> int:
             **options,
         )
     command = command_line(args)
+    # The trials the RMSE is over (with --recipe, those its stages used).
+    used = tuple(t for t in dataset.trials if t.id in result.per_trial_rmse_N)
+    trials = [t.id for t in used]
     extra = {
         "params": str(params_name),
         "optimizer": args.optimizer,
@@ -163,13 +167,15 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "recipe": args.recipe,
         "dt_s": args.dt,
-        "trials": [t.id for t in dataset.trials],
+        "trials": trials,
     }
     doc = fit_document(result, data=str(data_dir), command=command, extra=extra)
     provenance = {
         "command": command,
         "data": str(data_dir),
         "synthetic_data": dataset.synthetic,
+        "trials": trials,
+        "dt_s": args.dt,
         "free": list(result.free),
         "loss": result.loss,
         "rmse_N": result.rmse_N,
@@ -183,11 +189,10 @@ def run(args: argparse.Namespace) -> int:
         description=f"Constants fitted by `{command}`.",
         provenance=provenance,
     )
-    used = [t for t in dataset.trials if t.id in result.per_trial_rmse_N]
     ids, time, measured, fitted = dataset_traces(
         args.model,
         result.params,
-        dataclasses.replace(dataset, trials=tuple(used)),
+        dataclasses.replace(dataset, trials=used),
         args.dt,
         device_mesh,
     )
@@ -201,8 +206,8 @@ def run(args: argparse.Namespace) -> int:
             ),
         },
     )
-    for stale in checkpoint.parent.glob(f"{checkpoint.name}*"):
-        stale.unlink(missing_ok=True)
+    for written in stage_checkpoints(args.model, checkpoint) if args.recipe else [checkpoint]:
+        written.unlink(missing_ok=True)
     if args.json:
         print(json.dumps(doc))
     else:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from jax.sharding import Mesh
 
 from fitting.loss import make_batches, predict
 from muscle_jax.cli.options import (
+    PROG,
     add_cores,
     add_dataset_options,
     add_model_and_params,
@@ -24,6 +26,7 @@ from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.datasets import Dataset
 from muscle_jax.files import write_text_atomic
 from muscle_jax.models import Params
+from muscle_jax.params import params_provenance
 from muscle_jax.plotting import plot_fit, save_figure
 from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
@@ -45,7 +48,13 @@ def add_parser(commands) -> None:
     add_dataset_options(
         parser, "comma-separated trial ids or roles (default: every trial of the dataset)"
     )
-    parser.add_argument("--dt", type=float, default=DEFAULT_DT, metavar="S", help="time step (s)")
+    parser.add_argument(
+        "--dt",
+        type=float,
+        metavar="S",
+        help="time step (s; default: the dt_s a fit recorded in its params.json, given as "
+        f"--params, else {DEFAULT_DT:g})",
+    )
     parser.add_argument(
         "--out", type=Path, metavar="DIR", help="output folder (out/predict-<model>)"
     )
@@ -69,14 +78,31 @@ def dataset_traces(
     return [t.id for t in data.trials], time, measured, simulated
 
 
+def time_step(args: argparse.Namespace) -> float:
+    """``--dt``, or else the ``dt_s`` that the ``--params`` file's provenance records (the step a
+    fit was made at, so that predict reproduces its RMSE), or else :data:`DEFAULT_DT`. A ``--dt``
+    other than the recorded one is warned about on stderr."""
+    recorded = None if args.params is None else params_provenance(args.params).get("dt_s")
+    if isinstance(recorded, bool) or not (isinstance(recorded, int | float) and recorded > 0):
+        recorded = None
+    if args.dt is None:
+        return DEFAULT_DT if recorded is None else recorded
+    if recorded is not None and args.dt != recorded:
+        print(
+            f"{PROG}: warning: --params {args.params} was fitted at dt {recorded:g} s; at "
+            f"--dt {args.dt:g} s the RMSE is not the fit's",
+            file=sys.stderr,
+        )
+    return args.dt
+
+
 def run(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = data_and_params(args)
+    dt = time_step(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
-    ids, time, measured, simulated = dataset_traces(
-        args.model, params, dataset, args.dt, device_mesh
-    )
+    ids, time, measured, simulated = dataset_traces(args.model, params, dataset, dt, device_mesh)
     per_trial = {i: float(np.sqrt(np.mean((simulated[i] - measured[i]) ** 2))) for i in ids}
     err = np.concatenate([simulated[i] - measured[i] for i in ids])
     rmse = float(np.sqrt(np.mean(err**2)))
@@ -89,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
             "rmse_N": rmse,
             "per_trial_rmse_N": per_trial,
             "n_samples": int(err.size),
-            "dt_s": args.dt,
+            "dt_s": dt,
             "command": command_line(args),
         }
     )
