@@ -94,3 +94,30 @@ def test_resume_refuses_a_checkpoint_of_another_fit(tmp_path, default_params):
         status = cli.main(argv)
     assert status == 2
     assert "different fit" in err.getvalue() and str(checkpoint) in err.getvalue()
+
+
+def test_resume_with_other_fixed_constants_is_refused(tmp_path, default_params):
+    """``fit --resume`` with a ``--params`` whose fixed ``f_co`` differs from the interrupted
+    run's is refused, naming the constant; with the same constants it resumes."""
+    true = default_params["mh"]
+    data = tmp_path / "data"
+    write_dataset(synthetic("mh", true, ramps=RAMPS[:1]), data)
+    checkpoint = tmp_path / ".o.checkpoint"
+    # The checkpoint of the fit the command below makes (its defaults: L-BFGS, T_ec and T_co).
+    batches = make_batches(load_dataset(data), true)
+    whole = fit("mh", true, batches, ("T_ec", "T_co"), steps=1, checkpoint=checkpoint)
+    other = tmp_path / "other.json"
+    mj.save_params(with_values(true, {"f_co": 1.001 * true.history.f_co}), other, model="mh")
+    argv = ["fit", "--model", "mh", "--data", str(data), "--out", str(tmp_path / "o")]
+    argv += ["--steps", "1", "--resume", "--json"]
+    err = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+        status = cli.main([*argv, "--params", str(other)])
+    assert status == 2
+    assert err.getvalue() == (
+        f"muscle-jax: error: {checkpoint}: the checkpoint belongs to a different fit: constants "
+        "differ (history.f_co); run without --resume to start afresh\n"
+    )
+    status, stdout = run(argv)
+    assert status == 0
+    assert json.loads(stdout)["parameters"] == whole.values
