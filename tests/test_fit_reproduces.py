@@ -92,6 +92,19 @@ def test_a_free_constant_a_subject_sets_is_refused(data, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 cut short", b"not a checkpoint"])
+def test_resume_from_a_file_that_is_no_checkpoint_exits_2(data, tmp_path, content):
+    checkpoint = tmp_path / ".o.checkpoint"
+    checkpoint.write_bytes(content)
+    argv = ["fit", "--model", "mh", "--data", str(data), "--out", str(tmp_path / "o"), "--resume"]
+    status, stdout, stderr = run(argv)
+    assert (status, stdout) == (2, "")
+    assert stderr == (
+        f"muscle-jax: error: {checkpoint}: not a usable fit checkpoint (empty, truncated or not "
+        "written by a fit); run without --resume to start afresh\n"
+    )
+
+
 def test_predicts_step_is_the_fits_unless_given(tmp_path, capsys):
     path = tmp_path / "params.json"
     mj.save_params(mj.load_params(None, model="mh"), path, model="mh", provenance={"dt_s": DT})
