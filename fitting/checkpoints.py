@@ -10,8 +10,9 @@ any component is refused with the components (and the constants or options) that
   the set's, as ``name[trial id]``;
 - ``data``: SHA-256 of the batches' trial ids and the bytes, dtype and shape of every array they
   hold (times, lengths, stimulation, forces, masks, weights, force scales) and the sample step;
-- ``options``: optimiser, learning rate, step cap, tolerances, patience, ``dt``, seed, the free
-  names and their transforms (kinds, scales), and a digest of the start points;
+- ``options``: optimiser, learning rate, step cap, number of starts, tolerances, patience,
+  ``dt``, seed, the free names and their transforms (kinds, scales), and a digest of the start
+  points;
 - ``code``: the muscle-jax version and a SHA-256 of the source of the ``muscle_jax`` and
   ``fitting`` packages (computed once per process).
 """

@@ -159,7 +159,7 @@ def fit(
     stops = (gtol, ftol, 3 if patience is None else patience)
     fp: dict[str, Any] = {}
     if checkpoint is not None:
-        options = {"optimizer": opt[0], "learning_rate": opt[1], "steps": steps}
+        options = {"optimizer": opt[0], "learning_rate": opt[1], "steps": steps, "starts": starts}
         options |= {"gtol": gtol, "ftol": ftol, "patience": stops[2], "dt": dt, "seed": seed}
         fp = fingerprint(m.name, params, batches, transform, Z, options)
     t0 = time.perf_counter()
