@@ -184,12 +184,13 @@ def test_a_step_into_nan_is_halved_until_the_loss_is_finite():
 
 def test_an_unrecoverable_nan_stops_the_start_at_its_last_good_point():
     # Every step from the start leads into NaN: the fit keeps the start and says so.
-    from fitting.optimize import _Loop, _step
+    from fitting.checkpoints import Loop
+    from fitting.optimize import _step
 
     vg = _toy_value_and_grad(1e-300)
     Z = np.zeros((1, 2))
     f, g = np.array([18.0]), np.array([[-6.0, -6.0]])
-    loop = _Loop(0, Z, f, g, np.zeros(1, bool), np.zeros(1, int), np.zeros(1, bool), [18.0], ())
+    loop = Loop(0, Z, f, g, np.zeros(1, bool), np.zeros(1, int), np.zeros(1, bool), [18.0], ())
 
     def direction(g, state, Z):
         return -g, state
