@@ -103,13 +103,13 @@ def test_resume_with_other_fixed_constants_is_refused(tmp_path, default_params):
     data = tmp_path / "data"
     write_dataset(synthetic("mh", true, ramps=RAMPS[:1]), data)
     checkpoint = tmp_path / ".o.checkpoint"
-    # The checkpoint of the fit the command below makes (its defaults: L-BFGS, T_ec and T_co).
+    # The checkpoint of the fit the command below makes (L-BFGS, the default), compiled as above.
     batches = make_batches(load_dataset(data), true)
-    whole = fit("mh", true, batches, ("T_ec", "T_co"), steps=1, checkpoint=checkpoint)
+    whole = fit("mh", true, batches, ("T_ec",), steps=1, checkpoint=checkpoint)
     other = tmp_path / "other.json"
     mj.save_params(with_values(true, {"f_co": 1.001 * true.history.f_co}), other, model="mh")
     argv = ["fit", "--model", "mh", "--data", str(data), "--out", str(tmp_path / "o")]
-    argv += ["--steps", "1", "--resume", "--json"]
+    argv += ["--free", "T_ec", "--steps", "1", "--resume", "--json"]
     err = io.StringIO()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
         status = cli.main([*argv, "--params", str(other)])
