@@ -27,3 +27,8 @@ class DataImportError(MuscleJaxError):
 class OutputError(MuscleJaxError):
     """An output folder that a run may not write: another run holds it, or writing it would
     delete or overwrite one of the run's own inputs (:mod:`muscle_jax.files`)."""
+
+
+class AnalysisError(MuscleJaxError):
+    """A recording or trace cannot be analysed (:mod:`muscle_jax.analysis`): mismatched or
+    non-finite arrays, too few cycles, cycles out of range, no stimulation to time from."""
