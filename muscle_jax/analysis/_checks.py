@@ -52,17 +52,17 @@ def sample_frequency(time_s: np.ndarray, minimum_samples: int) -> float:
             f"time_s has {time_s.size} samples; at least {minimum_samples} are needed"
         )
     steps = np.diff(time_s)
-    step = (time_s[-1] - time_s[0]) / (time_s.size - 1)
+    step = steps[0]
     if not step > 0:
-        raise AnalysisError("time_s must increase from sample to sample")
+        raise AnalysisError(f"time_s must increase: time_s[1] - time_s[0] = {step:.6g} s")
     off = np.flatnonzero(np.abs(steps - step) > UNIFORM_STEP_RTOL * step)
     if off.size:
         i = off[0]
         raise AnalysisError(
             f"time_s must be uniformly sampled: time_s[{i + 1}] - time_s[{i}] = "
-            f"{steps[i]:.6g} s, the mean step is {step:.6g} s"
+            f"{steps[i]:.6g} s, the first step is {step:.6g} s"
         )
-    return 1.0 / step
+    return float((time_s.size - 1) / (time_s[-1] - time_s[0]))
 
 
 def positive(value: object, name: str, unit: str) -> float:

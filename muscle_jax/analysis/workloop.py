@@ -12,8 +12,12 @@ trough before it) and its *end* the last sample of the fall. With peaks ``1..n``
 boundaries are
 
 - ``"lo"`` (L0 to L0): the start of peak 1, then for peaks ``2..n-1`` the sample midway
-  between the start and the peak (the L0 of the rising edge; the 1-based midpoint rounded half
-  to even, as R rounds it), then peak ``n``: ``n - 1`` cycles;
+  between the start and the peak (the L0 of the rising edge), then peak ``n``: ``n - 1``
+  cycles. Where the midpoint falls between two samples it is the earlier one; workloopR rounds
+  it half to even (R's ``round``), which takes the earlier and the later sample by turns from
+  one cycle to the next, so that a periodic trace would get cycles one sample short and one
+  sample long by turns (on ``workloop.ddf`` every midpoint is a whole sample and the two
+  agree);
 - ``"p2p"`` (peak to peak): the peaks: ``n - 1`` cycles;
 - ``"t2t"`` (trough to trough): the starts of the peaks, then the end of peak ``n``:
   ``n`` cycles.
@@ -210,7 +214,7 @@ def cycle_boundaries(
             f"{min_run} falling samples, and one {definition!r} cycle needs {needed}"
         )
     if definition == "lo":
-        middle = np.round((peaks.start[1:-1] + peaks.peak[1:-1] + 2) / 2).astype(int) - 1
+        middle = (peaks.start[1:-1] + peaks.peak[1:-1]) // 2
         return np.concatenate([[peaks.start[0]], middle, [peaks.peak[-1]]])
     if definition == "p2p":
         return peaks.peak
