@@ -363,6 +363,17 @@ def test_bad_input_is_refused_in_one_line(change, message):
     assert text.startswith(message)
 
 
+@pytest.mark.parametrize("boundaries", [[0], [0, 0, 5], [5, 2], [0, 401], [-1, 10], [0.0, 10.0]])
+def test_bad_boundaries_are_refused(boundaries):
+    _, length, force = _trace()
+    with pytest.raises(AnalysisError) as caught:
+        wl.cycle_work_J(length, force, boundaries)
+    assert str(caught.value) == (
+        "boundaries must be at least 2 increasing sample indices from 0 to 400, 1 or more "
+        f"apart, got {boundaries}"
+    )
+
+
 def test_too_few_cycles_when_the_recording_has_one_peak():
     t, length, force = _loop(200, 1, offset_rad=0.0)
     with pytest.raises(AnalysisError, match=r"^too few cycles: the length has 1 peak\(s\)"):

@@ -41,8 +41,9 @@ conventions say which samples a cycle has:
   a cycle starts one sample after its opening boundary and the segment between two cycles is
   in neither; net power is the mean over the cycle of force times a velocity ``-dL/dt`` taken
   by backward differences within the cycle and smoothed by :func:`smooth` within the cycle.
-  It reproduces workloopR's numbers; on ``workloop.ddf`` its work is 1.4 % and its net power
-  9 % above the closed loop's (``docs/analysis.md``).
+  It reproduces workloopR's numbers; on ``workloop.ddf`` (cycles 4-6, L0 to L0) its work is
+  1.3-1.5 % above the closed loop's and its net power -1.4 % to +9.5 % off
+  (``docs/analysis.md``).
 
 **Instantaneous power** is ``P(t) = F(t) * v(t)`` (W) with the shortening velocity
 ``v = -dL/dt`` (m/s) by central differences (:func:`numpy.gradient`).
@@ -196,6 +197,7 @@ def cycle_boundaries(
             f"cycle definition {definition!r} is not one of "
             + ", ".join(repr(d) for d in CYCLE_DEFINITIONS)
         )
+    length_mm = _checks.traces({"length_mm": length_mm})["length_mm"]
     fs = _checks.positive(sample_frequency_Hz, "sample_frequency_Hz", "Hz")
     f = _checks.positive(cycle_frequency_Hz, "cycle_frequency_Hz", "Hz")
     per_cycle = fs / f
@@ -240,8 +242,22 @@ def cycle_work_J(
     ``convention`` (``"closed"``: from one boundary sample to the next, both included;
     ``"workloopr"``: from the sample after the opening boundary)."""
     _convention(convention)
+    arrays = _checks.traces({"length_mm": length_mm, "force_N": force_N})
+    length_mm, force_N = arrays["length_mm"], arrays["force_N"]
     skip = 1 if convention == "workloopr" else 0
-    b = np.asarray(boundaries, dtype=int)
+    b = np.asarray(boundaries)
+    if (
+        b.ndim != 1
+        or b.size < 2
+        or not np.issubdtype(b.dtype, np.integer)
+        or np.any(np.diff(b) < 1 + skip)
+        or b[0] < 0
+        or b[-1] >= length_mm.size
+    ):
+        raise AnalysisError(
+            f"boundaries must be at least 2 increasing sample indices from 0 to "
+            f"{length_mm.size - 1}, {1 + skip} or more apart, got {b.tolist()}"
+        )
     return np.array(
         [
             loop_work_J(length_mm[b0 + skip : b1 + 1], force_N[b0 + skip : b1 + 1])
