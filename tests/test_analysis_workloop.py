@@ -228,6 +228,59 @@ def test_work_matches_the_analytic_loop(n, amplitude, offset, f0, k, c, f1, phi,
         assert cycle.net_power_W == pytest.approx(cycle.work_J * FS / n, rel=1e-12, abs=1e-300)
 
 
+def test_cycles_of_an_absolute_length():
+    """A simulated MTC's length is absolute (46.5 mm here), a lever's is relative to its zero:
+    the same three cycles must be found in both (filtered from rest at 0 mm, the start-up
+    transient of a 46.5 mm step swallowed the first and last peaks)."""
+    n = 240
+    t, length, force = _loop(n, 4, f1=1.0, phi=-1.0)
+    relative = wl.analyze_workloop(t, length, force, cycle_frequency_Hz=FS / n)
+    absolute = wl.analyze_workloop(t, 46.5 + length, force, cycle_frequency_Hz=FS / n)
+    assert relative.total_cycles == 3
+    np.testing.assert_array_equal(absolute.boundaries, relative.boundaries)
+
+
+def test_a_peak_midway_between_two_samples_is_found():
+    """250 samples a cycle: each peak and trough lies midway between two samples, whose
+    smoothed values differ by rounding only; the sign of that difference must not split the
+    rise or the fall (it did: two of the four peaks were lost, one cycle of three)."""
+    n = 250
+    t, length, force = _loop(n, 4)
+    result = wl.analyze_workloop(t, length, force, cycle_frequency_Hz=FS / n)
+    assert result.total_cycles == 3
+    assert np.all(np.abs(np.diff(result.boundaries)[1:-1] - n) <= 1)
+
+
+def test_find_peaks_flat_steps():
+    """An exactly flat step between a rise and a fall ends the rise (the pattern definition);
+    as a step smaller than ``flat`` it joins the rise instead."""
+    x = np.array([0.0, 1, 2, 3, 3, 2, 1, 0])
+    assert wl.find_peaks(x, 3).peak.size == 0
+    peaks = wl.find_peaks(x, 3, flat=1e-9)
+    assert (peaks.peak.tolist(), peaks.start.tolist(), peaks.end.tolist()) == ([3], [0], [7])
+    assert wl.find_peaks(np.array([3.0, 3, 4, 5, 6, 5, 4, 3]), 3, flat=0.5).start.tolist() == [1]
+
+
+@settings(max_examples=25, derandomize=True, deadline=None)
+@given(
+    offset=st.floats(min_value=-1e3, max_value=1e3),
+    n=st.integers(min_value=100, max_value=300),
+    phase=st.floats(min_value=0.0, max_value=2 * np.pi),
+    definition=st.sampled_from(wl.CYCLE_DEFINITIONS),
+)
+def test_cycles_do_not_depend_on_the_length_zero(offset, n, phase, definition):
+    """Where length is measured from (a lever's zero, an absolute MTC length) does not move the
+    boundaries: they are those of the same trace shifted to start at 0."""
+    for extremum in (0.25, 0.75):
+        position = (extremum - phase / (2 * np.pi)) * n
+        assume(abs(position - math.floor(position) - 0.5) > 0.05)
+    t, length, force = _loop(n, 5, offset_rad=phase)
+    kwargs = {"cycle_frequency_Hz": FS / n, "definition": definition}
+    reference = wl.analyze_workloop(t, length - length[0], force, **kwargs)
+    shifted = wl.analyze_workloop(t, length + offset, force, **kwargs)
+    np.testing.assert_array_equal(shifted.boundaries, reference.boundaries)
+
+
 def _regex_peaks(x: np.ndarray, min_run: int) -> list[tuple[int, int, int]]:
     """pracma's findpeaks as its documentation describes it: the pattern
     ``[+]{q,}[-]{q,}`` on the string of the signs of ``diff(x)``; 0-based (peak, start, end)."""

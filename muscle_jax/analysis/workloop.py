@@ -8,8 +8,14 @@ frequency, run forward and then backward (:func:`smooth`); a *peak* is a run of 
 rising samples followed at once by a run of at least ``q`` falling samples,
 ``q = floor(fs / (4 f)) - 1`` for sample frequency ``fs`` and cycle frequency ``f``; the peak
 is the largest smoothed sample of the two runs, its *start* the first sample of the rise (the
-trough before it) and its *end* the last sample of the fall. With peaks ``1..n``, the cycle
-boundaries are
+trough before it) and its *end* the last sample of the fall. Two safeguards that workloopR
+lacks and that change nothing on its recordings: the length is smoothed relative to its first
+sample, so that the filter's start from rest does not depend on where length is measured from
+(an absolute MTC length of 46 mm, filtered from 0, loses its first and last peaks to the
+transient; a lever position near its zero does not); and a step smaller than ``1e-9`` of the
+smoothed length's range counts as the step before it, so that rounding at a peak midway between
+two samples (a sampled sine whose period is not a multiple of 4 samples) cannot split it into
+runs too short to count. With peaks ``1..n``, the cycle boundaries are
 
 - ``"lo"`` (L0 to L0): the start of peak 1, then for peaks ``2..n-1`` the sample midway
   between the start and the peak (the L0 of the rising edge), then peak ``n``: ``n - 1``
@@ -68,6 +74,9 @@ CONVENTIONS = ("closed", "workloopr")
 #: Cut-off of the smoothing filter, as a fraction of the Nyquist frequency (workloopR's
 #: ``bworth_freq`` and ``vel_bf`` defaults).
 CUTOFF = 0.05
+#: Steps of the smoothed length smaller than this fraction of its range are rounding, not a
+#: rise or a fall (:func:`find_peaks`' ``flat``).
+FLAT_STEP = 1e-9
 #: Fewest samples a cycle may have for peaks to be found (``q = floor(fs / (4 f)) - 1 >= 1``).
 MIN_SAMPLES_PER_CYCLE = 8
 
@@ -157,11 +166,18 @@ class Peaks(NamedTuple):
     end: np.ndarray
 
 
-def find_peaks(smoothed: np.ndarray, min_run: int) -> Peaks:
+def find_peaks(smoothed: np.ndarray, min_run: int, *, flat: float = 0.0) -> Peaks:
     """The peaks of ``smoothed``: each run of at least ``min_run`` rising steps followed at
     once by a run of at least ``min_run`` falling steps (a step that neither rises nor falls
-    ends a run); the peak is the first largest sample of the two runs."""
-    step = np.sign(np.diff(smoothed))
+    ends a run); the peak is the first largest sample of the two runs. A step smaller than
+    ``flat`` in size counts as the step before it (a first step as neither), so that rounding
+    at an extremum midway between two samples cannot split its runs."""
+    difference = np.diff(smoothed)
+    step = np.sign(difference)
+    small = np.abs(difference) < flat
+    if small.any():
+        before = np.maximum.accumulate(np.where(small, 0, np.arange(step.size)))
+        step = np.where(small[before], 0.0, step[before])
     change = np.flatnonzero(np.diff(step) != 0) + 1
     run_start = np.concatenate([[0], change])
     run_length = np.diff(np.concatenate([run_start, [step.size]]))
@@ -207,7 +223,9 @@ def cycle_boundaries(
             f"{MIN_SAMPLES_PER_CYCLE} are needed to find its peak and trough"
         )
     min_run = math.floor(0.25 * per_cycle) - 1
-    peaks = find_peaks(smooth(length_mm), min_run)
+    smoothed = length_mm[0] + smooth(length_mm - length_mm[0])
+    flat = FLAT_STEP * float(np.ptp(smoothed))
+    peaks = find_peaks(smoothed, min_run, flat=flat)
     n = peaks.peak.size
     needed = 1 if definition == "t2t" else 2
     if n < needed:
