@@ -13,9 +13,9 @@ lacks and that change nothing on its recordings: the length is smoothed relative
 sample, so that the filter's start from rest does not depend on where length is measured from
 (an absolute MTC length of 46 mm, filtered from 0, loses its first and last peaks to the
 transient; a lever position near its zero does not); and a step smaller than ``1e-9`` of the
-smoothed length's range counts as the step before it, so that rounding at a peak midway between
-two samples (a sampled sine whose period is not a multiple of 4 samples) cannot split it into
-runs too short to count. With peaks ``1..n``, the cycle boundaries are
+smoothed length's range counts as the step before it, so that the flat step between two equal
+samples at a peak midway between them (a sampled sine with its peak there) does not end the rise
+and lose the peak. With peaks ``1..n``, the cycle boundaries are
 
 - ``"lo"`` (L0 to L0): the start of peak 1, then for peaks ``2..n-1`` the sample midway
   between the start and the peak (the L0 of the rising edge), then peak ``n``: ``n - 1``
@@ -170,8 +170,8 @@ def find_peaks(smoothed: np.ndarray, min_run: int, *, flat: float = 0.0) -> Peak
     """The peaks of ``smoothed``: each run of at least ``min_run`` rising steps followed at
     once by a run of at least ``min_run`` falling steps (a step that neither rises nor falls
     ends a run); the peak is the first largest sample of the two runs. A step smaller than
-    ``flat`` in size counts as the step before it (a first step as neither), so that rounding
-    at an extremum midway between two samples cannot split its runs."""
+    ``flat`` in size counts as the step before it (a first step as neither), so that a flat
+    step at an extremum midway between two samples does not split its runs."""
     difference = np.diff(smoothed)
     step = np.sign(difference)
     small = np.abs(difference) < flat
@@ -206,8 +206,10 @@ def cycle_boundaries(
     definition: str = "lo",
 ) -> np.ndarray:
     """The cycle boundaries (0-based sample indices, increasing) of a length trace by
-    ``definition`` (``"lo"``, ``"p2p"`` or ``"t2t"``; see the module's docstring); refused
-    with :class:`~muscle_jax.errors.AnalysisError` where there is not one complete cycle."""
+    ``definition`` (``"lo"``, ``"p2p"`` or ``"t2t"``; see the module's docstring): the peaks
+    (:func:`find_peaks`, steps under :data:`FLAT_STEP` of the range flat) of the length
+    smoothed (:func:`smooth`) relative to its first sample. Refused with
+    :class:`~muscle_jax.errors.AnalysisError` where there is not one complete cycle."""
     if definition not in CYCLE_DEFINITIONS:
         raise AnalysisError(
             f"cycle definition {definition!r} is not one of "
