@@ -307,3 +307,20 @@ def test_inputs_at_risk_are_always_refused(tmp_path_factory, placements, replace
     for t in targets:
         write_text_atomic(t, "result")
     assert {p: p.read_bytes() for _, p in inputs} == contents
+
+
+def test_a_command_runs_again_into_its_default_folder_but_not_into_a_named_one(
+    tmp_path, monkeypatch, capfd
+):
+    """``muscle-jax simulate`` twice with no ``--out`` replaces ``out/simulate-h``; with an
+    explicit ``--out`` the second run is refused without ``--force``."""
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["simulate", *SHORT]) == 0
+    first = (tmp_path / "out" / "simulate-h" / "trace.csv").read_text()
+    assert cli.main(["simulate", *SHORT, "--velocity", "8"]) == 0
+    assert (tmp_path / "out" / "simulate-h" / "trace.csv").read_text() != first
+    named = ["simulate", *SHORT, "--out", "named"]
+    assert cli.main(named) == 0
+    capfd.readouterr()
+    assert cli.main([*named[:-2], "--velocity", "8", "--out", "named"]) == 2
+    assert "already holds trace.csv, trace.png; use --force to overwrite" in capfd.readouterr().err

@@ -98,10 +98,15 @@ def claim_out(
 ) -> OutputFolder:
     """Lock ``out`` for the rest of the command (released by :func:`muscle_jax.cli.main`) and
     check it; results are then written with :meth:`OutputFolder.write`. An ``out`` that is not a
-    folder is refused before the lock file is made beside it."""
+    folder is refused before the lock file is made beside it.
+
+    Earlier results in the command's default folder (``out/<command>-<model>``, no ``--out``
+    given) are replaced, so that a command can simply be run again; a folder named by ``--out``
+    keeps its results unless ``--force`` is given."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
     args.resources.enter_context(output_lock(out))
-    folder = OutputFolder(out, names, force=args.force, inputs=inputs)
+    default = getattr(args, "out", None) is None
+    folder = OutputFolder(out, names, force=args.force or default, inputs=inputs)
     folder.check()
     return folder
