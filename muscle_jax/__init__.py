@@ -26,6 +26,7 @@ from muscle_jax.errors import (  # noqa: E402
     OutputError,
     ParameterError,
     ProtocolError,
+    ResourceError,
 )
 from muscle_jax.importing import import_wide, load_mapping, write_import  # noqa: E402
 from muscle_jax.models import MODELS, Model, Params  # noqa: E402
@@ -59,6 +60,7 @@ __all__ = [
     "Protocol",
     "ProtocolError",
     "Ramp",
+    "ResourceError",
     "SweepRow",
     "Trace",
     "Trial",

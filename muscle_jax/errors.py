@@ -32,3 +32,9 @@ class OutputError(MuscleJaxError):
 class AnalysisError(MuscleJaxError):
     """A recording or trace cannot be analysed (:mod:`muscle_jax.analysis`): mismatched or
     non-finite arrays, too few cycles, cycles out of range, no stimulation to time from."""
+
+
+class ResourceError(MuscleJaxError):
+    """A request would take more CE steps or memory than the limits allow
+    (:func:`muscle_jax.budget.check_budget`); the message gives the estimate, the limit and how
+    to raise it."""

@@ -42,6 +42,7 @@ from muscle_jax.errors import DataImportError, ProtocolError
 from muscle_jax.files import atomic_open, check_inputs_kept, display_path, read_input_bytes
 from muscle_jax.plausibility import Column, Scale, check_columns, muscle_scale
 from muscle_jax.protocols import make_protocol
+from muscle_jax.smoothing import smooth_length, smoothing_width
 from muscle_jax.stimulation import (
     AGREEMENT_SAMPLES,
     StimulationTimes,
@@ -1284,23 +1285,6 @@ def _check_units(prepared: Sequence[_Prepared], mapping: ImportMapping, table: W
     )
 
 
-def smooth_length(length: np.ndarray, width: int) -> np.ndarray:
-    """Centred moving average of ``width`` samples (odd), the ends held at their first and last
-    value: zero phase, so a ramp keeps its timing and slope, and constant stretches are returned
-    unchanged. For length columns whose sensor noise the model would otherwise take for motion
-    (each sample's jitter becomes a CE velocity, and through the force-velocity curve a force)."""
-    if width < 1 or width % 2 == 0:
-        raise ValueError(f"smoothing width must be an odd number of samples, got {width}")
-    padded = np.pad(np.asarray(length, dtype=float), width // 2, mode="edge")
-    return np.convolve(padded, np.full(width, 1.0 / width), mode="valid")
-
-
-def _smoothing_width(seconds: float, dt: float) -> int:
-    """The odd number of samples nearest to ``seconds`` at sample interval ``dt`` (at least 1)."""
-    n = max(1, round(seconds / dt))
-    return n if n % 2 else n + 1
-
-
 def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Dataset, ImportReport]:
     """Import the wide export at ``path`` as the mapping describes it.
 
@@ -1349,7 +1333,7 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
     t = table.time
     width = None
     if mapping.length_smoothing_s is not None:
-        width = _smoothing_width(mapping.length_smoothing_s, float(np.median(np.diff(t))))
+        width = smoothing_width(mapping.length_smoothing_s, t, mapping.source)
         report.add(
             "note",
             f"{path.name}: length columns smoothed by a centred moving average of {width} "

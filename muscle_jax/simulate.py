@@ -14,6 +14,7 @@ start and recomputes the chunk's steps, so memory grows with the number of chunk
 
 from __future__ import annotations
 
+import math
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -74,13 +75,24 @@ def resolve_model(model: str | Model) -> Model:
 
 def substeps(protocol: Protocol, dt: float) -> int:
     """Integration steps per protocol sample; ``dt`` must divide the sample interval."""
-    if not dt > 0:
-        raise ProtocolError(f"dt must be positive, got {dt}")
-    n = round(protocol.sample_dt / dt)
-    if n < 1 or abs(n * dt - protocol.sample_dt) > 1e-9 * protocol.sample_dt:
-        raise ProtocolError(
-            f"dt = {dt} s must divide the protocol's sample interval {protocol.sample_dt} s"
-        )
+    return substeps_per_sample(protocol.sample_dt, dt)
+
+
+def substeps_per_sample(sample_dt: float, dt: float) -> int:
+    """Integration steps per sample interval ``sample_dt`` (s), ``round(sample_dt / dt)``;
+    ``dt`` must be a positive finite number that divides ``sample_dt``.
+
+    The count may be astronomically large (``dt`` = 1e-300 s gives 1e297 steps per 1 ms sample):
+    :func:`muscle_jax.budget.check_budget` refuses such requests before they are simulated.
+    """
+    if not (math.isfinite(dt) and dt > 0):
+        raise ProtocolError(f"dt must be positive and finite, got {dt}")
+    ratio = sample_dt / dt
+    if not math.isfinite(ratio):
+        raise ProtocolError(f"dt = {dt} s is too small for the sample interval {sample_dt} s")
+    n = round(ratio)
+    if n < 1 or abs(n * dt - sample_dt) > 1e-9 * sample_dt:
+        raise ProtocolError(f"dt = {dt} s must divide the protocol's sample interval {sample_dt} s")
     return n
 
 
