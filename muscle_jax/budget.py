@@ -232,10 +232,3 @@ def reproduce_budget(dataset: Dataset, *, dt: float, models: int = 3) -> Budget:
         sample_dt=sample_dt,
         dt=dt,
     )
-
-
-def gigabytes(value: float) -> int:
-    """Bytes from a size in GB (1e9 bytes), which must be positive and finite."""
-    if not (math.isfinite(value) and value > 0):
-        raise ResourceError(f"a memory limit must be a positive number of GB, got {value}")
-    return int(value * GB)

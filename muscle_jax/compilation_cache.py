@@ -30,11 +30,21 @@ MIN_COMPILE_TIME_S = 0.0
 
 def default_cache_dir() -> Path:
     """The cache folder: ``$MUSCLE_JAX_CACHE_DIR``, ``$XDG_CACHE_HOME/muscle-jax/jax`` or
-    ``~/.cache/muscle-jax/jax``."""
-    if os.environ.get(CACHE_DIR_ENV):
-        return Path(os.environ[CACHE_DIR_ENV]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base).expanduser() / "muscle-jax" / "jax"
+    ``~/.cache/muscle-jax/jax``.
+
+    Raises :class:`NotADirectoryError` (an :class:`OSError`) where the folder is under a home
+    folder that cannot be found (``HOME`` unset and no entry in the password database), so that
+    callers that carry on without a cache on ``OSError`` do so here too.
+    """
+    try:
+        if os.environ.get(CACHE_DIR_ENV):
+            return Path(os.environ[CACHE_DIR_ENV]).expanduser()
+        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+        return Path(base).expanduser() / "muscle-jax" / "jax"
+    except RuntimeError:
+        raise NotADirectoryError(
+            f"no home folder for the cache folder (HOME is not set); set {CACHE_DIR_ENV}"
+        ) from None
 
 
 def cache_disabled() -> bool:

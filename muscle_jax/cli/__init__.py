@@ -9,14 +9,17 @@ Each command is a module of its own with ``add_parser(commands)`` and ``run(args
 writing of their results in :mod:`muscle_jax.cli.output`. This module holds the parser and
 :func:`main`.
 
-Exit status: 0 on success, 1 when files cannot be written, 2 for bad input (bad arguments,
-parameter sets or protocols), 130 when interrupted (docs/errors.md).
+Exit status: 0 on success, 1 when an output cannot be written (``cli.output.WriteError``;
+nothing reached the output folder), 2 for bad input (bad arguments, parameter sets,
+protocols, inputs that cannot be read, requests past the resource limits) and for anything else
+that stops a command, 130 when interrupted (docs/errors.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import sys
 from collections.abc import Sequence
 
@@ -25,9 +28,12 @@ from muscle_jax.cli.options import (
     PROG,
     REFERENCE_DATA,
     UsageError,
+    add_limits,
     attach_negative_values,
+    shown,
     version,
 )
+from muscle_jax.cli.output import WriteError
 from muscle_jax.compilation_cache import (
     CACHE_DIR_ENV,
     NO_CACHE_ENV,
@@ -60,7 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in COMMANDS.values():
         module.add_parser(commands)
-    for command in commands.choices.values():
+    for name, command in commands.choices.items():
+        if name != "import":
+            add_limits(command)
         command.add_argument(
             "--no-cache",
             action="store_true",
@@ -73,8 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _error(message: str) -> None:
     """One line on stderr; characters the terminal cannot encode (a lone surrogate in a file
     name, say) are written as backslash escapes rather than failing."""
-    line = f"{PROG}: error: {' '.join(str(message).split())}"
-    print(line.encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
+    print(shown(f"{PROG}: error: {' '.join(str(message).split())}"), file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -86,6 +93,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:
         return 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 2
     args.argv = argv
+    for stream in (sys.stdout, sys.stderr):
+        # A file name whose bytes are not UTF-8 is printed with backslash escapes.
+        if isinstance(stream, io.TextIOWrapper):
+            stream.reconfigure(errors="backslashreplace")
     if not (args.no_cache or cache_disabled()):
         try:
             enable_compilation_cache()
@@ -97,10 +108,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (MuscleJaxError, UsageError) as exc:
         _error(str(exc))
         return 2
+    except WriteError as exc:
+        _error(str(exc))
+        return 1
     except OSError as exc:
         where = f"{exc.filename}: " if exc.filename else ""
-        _error(f"cannot write output: {where}{exc.strerror or exc}")
-        return 1
+        _error(f"cannot read input: {where}{exc.strerror or exc}")
+        return 2
+    except MemoryError:
+        _error(
+            "out of memory: the request is larger than this machine can hold although it is "
+            "within --max-memory; lower --max-memory or the request"
+        )
+        return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # the last resort: one line, never a traceback
+        _error(f"unexpected {type(exc).__name__}: {exc}")
+        return 2

@@ -11,16 +11,21 @@ from pathlib import Path
 
 from fitting.loss import make_batches
 from fitting.optimize import FitResult, fit
-from fitting.recipes import PAPER_RECIPES, run_recipe, stage_checkpoints
+from fitting.recipes import PAPER_RECIPES, paper_recipe, run_recipe, stage_checkpoints
+from muscle_jax.budget import dataset_budget
 from muscle_jax.cli.options import (
     UsageError,
     add_cores,
     add_dataset_options,
     add_model_and_params,
+    check_request,
     command_line,
     data_and_params,
     finite_tree,
     mesh,
+    path_arg,
+    seed_arg,
+    shown,
 )
 from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.cli.predict import dataset_traces
@@ -72,7 +77,7 @@ def add_parser(commands) -> None:
     parser.add_argument(
         "--starts", type=int, default=1, help="starts run together, best kept (%(default)s)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the extra starts")
+    parser.add_argument("--seed", type=seed_arg, default=0, help="seed of the extra starts")
     parser.add_argument(
         "--recipe",
         choices=("paper",),
@@ -80,7 +85,9 @@ def add_parser(commands) -> None:
         "then xi_ec)",
     )
     parser.add_argument("--dt", type=float, default=DEFAULT_DT, metavar="S", help="time step (s)")
-    parser.add_argument("--out", type=Path, metavar="DIR", help="output folder (out/fit-<model>)")
+    parser.add_argument(
+        "--out", type=path_arg, metavar="DIR", help="output folder (out/fit-<model>)"
+    )
     parser.add_argument("--force", action="store_true", help="overwrite earlier results")
     parser.add_argument(
         "--resume",
@@ -127,6 +134,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--free and --recipe exclude each other: the recipe names its constants")
     if args.recipe and args.model not in PAPER_RECIPES:
         raise UsageError(f"--recipe paper: the paper gives no procedure for model {args.model!r}")
+    if args.recipe:
+        n_free = max(len(stage.free) for stage in paper_recipe(args.model))
+    else:
+        free = [n.strip() for n in (args.free or ",".join(DEFAULT_FREE[args.model])).split(",")]
+        n_free = len([n for n in free if n])
+    what = f"fit of {len(dataset.trials)} trials from {args.starts} start(s)"
+    request = dataset_budget(
+        dataset, dt=args.dt, what=what, gradient=True, starts=max(args.starts, 1), free=n_free
+    )
+    check_request(args, request)
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     checkpoint = out.parent / f".{out.name}.checkpoint"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -145,7 +162,6 @@ def run(args: argparse.Namespace) -> int:
             args.model, params, dataset, dt=args.dt, checkpoint=checkpoint, **options
         )
     else:
-        free = [n.strip() for n in (args.free or ",".join(DEFAULT_FREE[args.model])).split(",")]
         batches = make_batches(dataset, params)
         result = fit(
             args.model,
@@ -196,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
         args.dt,
         device_mesh,
     )
-    title = f"{args.model.upper()} fit to {Path(data_dir).name}: RMSE {result.rmse_N:.4f} N"
+    title = f"{args.model.upper()} fit to {shown(Path(data_dir).name)}: RMSE {result.rmse_N:.4f} N"
     files = target.write(
         {
             "fit.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),

@@ -10,7 +10,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from muscle_jax.cli.options import PROG, UsageError
+from muscle_jax.cli.options import PROG, UsageError, path_arg
+from muscle_jax.cli.output import writing
 from muscle_jax.datasets import Dataset
 from muscle_jax.files import check_inputs_kept, output_lock
 from muscle_jax.importing import (
@@ -34,8 +35,8 @@ def add_parser(commands) -> None:
         "trial is comes from a mapping file (docs/importing.md) or the options below, which "
         "override it. Warnings and notes go to stderr.",
     )
-    parser.add_argument("file", type=Path, metavar="FILE", help="the export (CSV)")
-    parser.add_argument("--mapping", type=Path, metavar="MAP.json", help="mapping file")
+    parser.add_argument("file", type=path_arg, metavar="FILE", help="the export (CSV)")
+    parser.add_argument("--mapping", type=path_arg, metavar="MAP.json", help="mapping file")
     parser.add_argument("--muscle", metavar="NAME", help="what muscle")
     parser.add_argument("--temperature", type=float, metavar="C", help="temperature (degrees C)")
     parser.add_argument("--provenance", metavar="TEXT", help="where the data come from")
@@ -62,7 +63,7 @@ def add_parser(commands) -> None:
     parser.add_argument(
         "--stim-off", type=float, metavar="S", help="stimulation end (s; default: inferred)"
     )
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="dataset folder")
+    parser.add_argument("--out", type=path_arg, required=True, metavar="DIR", help="dataset folder")
     parser.add_argument("--force", action="store_true", help="replace an existing output folder")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
@@ -93,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
-    args.resources.enter_context(output_lock(out))
+    with writing():
+        args.resources.enter_context(output_lock(out))
     inputs = [("the export", args.file)]
     if args.mapping is not None:
         inputs.append(("--mapping", args.mapping))
@@ -129,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
     for line in report.lines():
         text = f"{PROG}: {line}"
         print(text.encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
-    write_import(dataset, report, out, overwrite=args.force)
+    with writing():
+        write_import(dataset, report, out, overwrite=args.force)
     if args.json:
         print(json.dumps(import_summary(report, dataset, out)))
         return 0

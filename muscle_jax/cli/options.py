@@ -14,6 +14,7 @@ from pathlib import Path
 import jax
 from jax.sharding import Mesh
 
+from muscle_jax import budget
 from muscle_jax.datasets import load_dataset, select_trials
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import MODELS
@@ -39,6 +40,38 @@ class UsageError(Exception):
     """An argument value the command cannot use; the message says which and why."""
 
 
+def shown(text: object) -> str:
+    """``text`` as it can be printed, drawn in a figure or written as UTF-8: a lone surrogate
+    (from a file name whose bytes are not UTF-8) becomes a backslash escape such as ``\\udcff``."""
+    return str(text).encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def path_arg(text: str) -> Path:
+    """An argument that names a file or folder: any text but the empty string (which
+    ``Path`` would take for the current folder)."""
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path names no file or folder")
+    return Path(text)
+
+
+def nonempty(text: str) -> str:
+    """An argument that must not be the empty string (a parameter set's name or file)."""
+    if not text:
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
+
+
+def seed_arg(text: str) -> int:
+    """A random seed: a whole number of at least 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
+    return value
+
+
 def version() -> str:
     """The installed package's version, or ``"unknown"``."""
     try:
@@ -52,6 +85,7 @@ def add_model_and_params(parser: argparse.ArgumentParser, role: str) -> None:
     parser.add_argument("--model", required=True, choices=sorted(MODELS), help="history model")
     parser.add_argument(
         "--params",
+        type=nonempty,
         metavar="NAME|FILE",
         help=f"built-in parameter set or JSON parameter file: {role} (default: the model's own "
         "set: " + ", ".join(f"{m}: {s}" for m, s in sorted(DEFAULT_SETS.items())) + ")",
@@ -69,6 +103,48 @@ def add_cores(parser: argparse.ArgumentParser) -> None:
         f"{MIN_CONTRACTIONS_PER_DEVICE} contractions; where XLA_FLAGS sets "
         "--xla_force_host_platform_device_count, its devices)",
     )
+
+
+def add_limits(parser: argparse.ArgumentParser) -> None:
+    """``--max-steps`` and ``--max-memory``: the limits a request is checked against before it
+    is simulated (:mod:`muscle_jax.budget`)."""
+    parser.add_argument(
+        "--max-steps",
+        type=int,
+        metavar="N",
+        help="most CE steps (contractions x samples x steps per sample) one simulated pass may "
+        f"take (default {budget.DEFAULT_MAX_STEPS:,}, a few minutes; docs/errors.md)",
+    )
+    parser.add_argument(
+        "--max-memory",
+        type=float,
+        metavar="GB",
+        help="most memory (GB) the traces and gradients of a request may take (default "
+        f"{budget.MEMORY_FRACTION:g} of the physical memory)",
+    )
+
+
+def limits(args: argparse.Namespace) -> budget.Limits:
+    """The limits of ``--max-steps`` and ``--max-memory``, or the defaults
+    (:func:`muscle_jax.budget.default_limits`)."""
+    default = budget.default_limits()
+    steps = default.max_steps if args.max_steps is None else args.max_steps
+    if steps < 1:
+        raise UsageError(f"--max-steps: must be a positive number of CE steps, got {steps}")
+    memory = default.max_memory_bytes
+    if args.max_memory is not None:
+        if not (math.isfinite(args.max_memory) and args.max_memory > 0):
+            raise UsageError(
+                f"--max-memory: must be a positive number of GB, got {args.max_memory}"
+            )
+        memory = int(args.max_memory * budget.GB)
+    return budget.Limits(steps, memory, "--max-steps N", "--max-memory GB")
+
+
+def check_request(args: argparse.Namespace, request: budget.Budget) -> None:
+    """Refuse ``request`` (:class:`~muscle_jax.errors.ResourceError`) if it is past the
+    command's :func:`limits`; called before anything of its size is built."""
+    budget.check_budget(request, limits(args))
 
 
 def add_ramp_options(parser: argparse.ArgumentParser, command: str) -> None:
@@ -96,7 +172,7 @@ def add_ramp_options(parser: argparse.ArgumentParser, command: str) -> None:
     )
     parser.add_argument(
         "--out",
-        type=Path,
+        type=path_arg,
         metavar="DIR",
         help=f"output folder (default: out/{command}-<model>)",
     )
@@ -112,7 +188,7 @@ def add_dataset_options(parser: argparse.ArgumentParser, trials_help: str) -> No
     """``--data`` and ``--trials`` of the commands that read a dataset."""
     parser.add_argument(
         "--data",
-        type=Path,
+        type=path_arg,
         metavar="DIR",
         help="dataset folder (docs/datasets.md; default: the built-in synthetic rat GM set)",
     )

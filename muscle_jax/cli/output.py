@@ -12,10 +12,11 @@ nothing. No command writes over one of its own inputs (:func:`muscle_jax.files.c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,24 @@ from muscle_jax.cli.options import UsageError
 from muscle_jax.datasets import Dataset
 from muscle_jax.files import check_inputs_kept, output_lock
 from muscle_jax.params import parameter_files
+
+
+class WriteError(Exception):
+    """An output could not be written (the :class:`OSError` it came from is its cause); nothing
+    reached the output folder. ``muscle-jax`` exits 1 for it, and only for it."""
+
+    def __init__(self, error: OSError):
+        where = f"{error.filename}: " if error.filename else ""
+        super().__init__(f"cannot write output: {where}{error.strerror or error}")
+
+
+@contextlib.contextmanager
+def writing() -> Iterator[None]:
+    """Turn an :class:`OSError` raised inside the block into :class:`WriteError`."""
+    try:
+        yield
+    except OSError as exc:
+        raise WriteError(exc) from exc
 
 
 def check_out(out: Path, names: Sequence[str], force: bool) -> None:
@@ -38,17 +57,19 @@ def check_out(out: Path, names: Sequence[str], force: bool) -> None:
 
 def write_outputs(out: Path, writers: dict[str, Callable[[Path], Any]]) -> list[Path]:
     """Run each ``writer(path)`` into a temporary sibling folder of ``out``, then move the files
-    into ``out``; on any failure nothing reaches ``out`` and the temporary folder is removed."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
-    try:
-        for name, write in writers.items():
-            write(staging / name)
-        out.mkdir(exist_ok=True)
-        for name in writers:
-            os.replace(staging / name, out / name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    into ``out``; on any failure nothing reaches ``out`` and the temporary folder is removed.
+    An :class:`OSError` on the way is raised as :class:`WriteError`."""
+    with writing():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
+        try:
+            for name, write in writers.items():
+                write(staging / name)
+            out.mkdir(exist_ok=True)
+            for name in writers:
+                os.replace(staging / name, out / name)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
     return [out / name for name in writers]
 
 
@@ -105,7 +126,8 @@ def claim_out(
     keeps its results unless ``--force`` is given."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
-    args.resources.enter_context(output_lock(out))
+    with writing():
+        args.resources.enter_context(output_lock(out))
     default = getattr(args, "out", None) is None
     folder = OutputFolder(out, names, force=args.force or default, inputs=inputs)
     folder.check()

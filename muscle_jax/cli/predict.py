@@ -12,15 +12,19 @@ import numpy as np
 from jax.sharding import Mesh
 
 from fitting.loss import make_batches, predict
+from muscle_jax.budget import dataset_budget
 from muscle_jax.cli.options import (
     PROG,
     add_cores,
     add_dataset_options,
     add_model_and_params,
+    check_request,
     command_line,
     data_and_params,
     finite_tree,
     mesh,
+    path_arg,
+    shown,
 )
 from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.datasets import Dataset
@@ -56,7 +60,7 @@ def add_parser(commands) -> None:
         f"--params, else {DEFAULT_DT:g})",
     )
     parser.add_argument(
-        "--out", type=Path, metavar="DIR", help="output folder (out/predict-<model>)"
+        "--out", type=path_arg, metavar="DIR", help="output folder (out/predict-<model>)"
     )
     parser.add_argument("--force", action="store_true", help="overwrite earlier results")
     parser.add_argument("--json", action="store_true", help="print predict.json on stdout too")
@@ -100,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = data_and_params(args)
     dt = time_step(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
+    what = f"predict of {len(dataset.trials)} trials"
+    check_request(args, dataset_budget(dataset, dt=args.dt, what=what))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
     ids, time, measured, simulated = dataset_traces(args.model, params, dataset, dt, device_mesh)
@@ -119,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
             "command": command_line(args),
         }
     )
-    title = f"{args.model.upper()} prediction of {Path(data_dir).name}: RMSE {rmse:.4f} N"
+    title = f"{args.model.upper()} prediction of {shown(Path(data_dir).name)}: RMSE {rmse:.4f} N"
     files = target.write(
         {
             "predict.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),

@@ -10,7 +10,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from muscle_jax.cli.options import PROG, REFERENCE_DATA, UsageError, finite_tree
+from muscle_jax.budget import reproduce_budget
+from muscle_jax.cli.options import (
+    PROG,
+    REFERENCE_DATA,
+    UsageError,
+    check_request,
+    finite_tree,
+    path_arg,
+    shown,
+)
 from muscle_jax.cli.output import claim_out
 from muscle_jax.datasets import load_dataset
 from muscle_jax.files import atomic_open
@@ -33,7 +42,7 @@ def add_parser(commands) -> None:
         "(report.md and the figures' PNGs beside it).",
     )
     parser.add_argument(
-        "--out", type=Path, required=True, metavar="DIR", help="output folder (must not exist)"
+        "--out", type=path_arg, required=True, metavar="DIR", help="output folder (must not exist)"
     )
     parser.add_argument("--force", action="store_true", help="write into an existing --out")
     parser.add_argument(
@@ -45,7 +54,7 @@ def add_parser(commands) -> None:
     )
     parser.add_argument(
         "--data",
-        type=Path,
+        type=path_arg,
         metavar="DIR",
         help="dataset folder to compare with (default: the built-in synthetic rat GM set)",
     )
@@ -59,11 +68,12 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not args.force:
         raise UsageError(f"--out {out}: already exists; use --force to write into it")
     dataset = load_dataset(args.data if args.data is not None else REFERENCE_DATA)
+    check_request(args, reproduce_budget(dataset, dt=args.dt))
     target = claim_out(args, out, RESULT_FILES, [("the dataset", p) for p in dataset.files])
-    data = "data/rat_gm" if args.data is None else str(args.data)
+    data = "data/rat_gm" if args.data is None else shown(args.data)
     command = f"{PROG} reproduce --out DIR"
     if args.data is not None:
-        command += f" --data {args.data}"
+        command += f" --data {data}"
     if args.dt != DEFAULT_DT:
         command += f" --dt {args.dt:g}"
     report = build_report(

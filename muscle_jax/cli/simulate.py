@@ -8,7 +8,15 @@ import json
 
 import jax
 
-from muscle_jax.cli.options import add_ramp_options, ramp, row_json, setup
+from muscle_jax.budget import ramps_budget
+from muscle_jax.cli.options import (
+    add_ramp_options,
+    check_request,
+    ramp,
+    row_json,
+    setup,
+    shown,
+)
 from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.io import write_trace_csv
 from muscle_jax.plotting import plot_trace, save_figure
@@ -39,12 +47,13 @@ def add_parser(commands) -> None:
 def run(args: argparse.Namespace) -> int:
     params, params_name, out = setup(args, "simulate")
     the_ramp = ramp(args.velocity, args)
+    check_request(args, ramps_budget([the_ramp], dt=args.dt, what="simulate"))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args))
     result = isokinetic_sweep(args.model, params, [the_ramp], dt=args.dt)
     trace = jax.tree_util.tree_map(lambda a: a[0], result.traces)
     (row,) = result.rows
     title = (
-        f"{args.model.upper()} model ({params_name}): {row.velocity_mm_s:+g} mm/s ramp over "
+        f"{args.model.upper()} model ({shown(params_name)}): {row.velocity_mm_s:+g} mm/s ramp over "
         f"{row.amplitude_mm:g} mm"
     )
     csv_name, png_name = RESULT_FILES

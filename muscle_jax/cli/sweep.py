@@ -6,9 +6,11 @@ from __future__ import annotations
 import argparse
 import json
 
+from muscle_jax.budget import ramps_budget
 from muscle_jax.cli.options import (
     add_cores,
     add_ramp_options,
+    check_request,
     mesh,
     parse_velocities,
     ramp,
@@ -47,6 +49,7 @@ def add_parser(commands) -> None:
 def run(args: argparse.Namespace) -> int:
     params, params_name, out = setup(args, "sweep")
     ramps = [ramp(v, args) for v in parse_velocities(args.velocities)]
+    check_request(args, ramps_budget(ramps, dt=args.dt, what=f"sweep of {len(ramps):,} ramps"))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args))
     result = isokinetic_sweep(
         args.model, params, ramps, dt=args.dt, mesh=mesh(args, 2 * len(ramps))
