@@ -45,10 +45,12 @@ GRADIENT_BYTES_PER_SAMPLE = 100
 #: 64 x 100,000 steps (203 bytes; benchmarks/memory.json); a rematerialised chunk costs this per
 #: step while it is recomputed.
 STEP_BYTES = 210
-#: Default most CE steps of one request: about 2 minutes of one contraction on one core, and 15
-#: times the largest request of the README, docs and benchmarks (value and gradient over 64
-#: contractions of 10 s at dt 0.1 ms, 6.4 million).
-DEFAULT_MAX_STEPS = 100_000_000
+#: Default most CE steps of one request: 1-1.5 minutes of a batch (0.6-0.8 million steps/s for
+#: batches of 128-1000 ED contractions on 2 shared cores), 2.5-5.5 minutes of a single ramp and
+#: its reference (0.15-0.36 million steps/s), and 7.8 times the largest request of the README,
+#: docs and benchmarks (value and gradient over 64 contractions of 10 s at dt 0.1 ms: 6.4
+#: million).
+DEFAULT_MAX_STEPS = 50_000_000
 #: Default most memory: this fraction of the physical memory.
 MEMORY_FRACTION = 0.5
 #: The memory limit where ``os.sysconf`` cannot tell the physical memory (bytes).

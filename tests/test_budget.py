@@ -70,7 +70,7 @@ def _refused(ramps, dt) -> tuple[str, int]:
             [mj.Ramp(-27.0)],
             1e-9,
             "1 ramp(s) and their isometric references: 702 samples x 1,000,000 CE steps per "
-            "sample = 702,000,000 CE steps, over the limit of 100,000,000; raise it with "
+            "sample = 702,000,000 CE steps, over the limit of 50,000,000; raise it with "
             "max_steps",
             id="dt-1e-9",
         ),

@@ -80,19 +80,19 @@ def no_protocols(monkeypatch):
         pytest.param(
             ["--dt", "1e-9"],
             "simulate: 702 samples x 1,000,000 CE steps per sample = 702,000,000 CE steps, over "
-            "the limit of 100,000,000; raise it with --max-steps N",
+            "the limit of 50,000,000; raise it with --max-steps N",
             id="dt-1e-9",
         ),
         pytest.param(
             ["--after", "1e6"],
             "simulate: 2,000,000,602 samples x 10 CE steps per sample = 20,000,006,020 CE "
-            "steps, over the limit of 100,000,000; raise it with --max-steps N",
+            "steps, over the limit of 50,000,000; raise it with --max-steps N",
             id="after-1e6",
         ),
         pytest.param(
             ["--dt", "1e-300"],
             "simulate: 702 samples x 1.00e+297 CE steps per sample = 7.02e+299 CE steps, over "
-            "the limit of 100,000,000; raise it with --max-steps N",
+            "the limit of 50,000,000; raise it with --max-steps N",
             id="dt-1e-300",
         ),
         pytest.param(
@@ -123,7 +123,7 @@ def test_sixty_thousand_velocities_are_refused_before_any_protocol(capsys, tmp_p
         capsys,
         out,
         "sweep of 60,000 ramps: 42,120,000 samples x 10 CE steps per sample = 421,200,000 CE "
-        "steps, over the limit of 100,000,000; raise it with --max-steps N",
+        "steps, over the limit of 50,000,000; raise it with --max-steps N",
     )
 
 

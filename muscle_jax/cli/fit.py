@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         free = [n.strip() for n in (args.free or ",".join(DEFAULT_FREE[args.model])).split(",")]
         n_free = len([n for n in free if n])
-    what = f"fit of {len(dataset.trials)} trials from {args.starts} start(s)"
+    what = f"fit of {len(dataset.trials)} trial(s) from {args.starts} start(s)"
     request = dataset_budget(
         dataset, dt=args.dt, what=what, gradient=True, starts=max(args.starts, 1), free=n_free
     )

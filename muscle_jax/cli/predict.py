@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = data_and_params(args)
     dt = time_step(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
-    what = f"predict of {len(dataset.trials)} trials"
+    what = f"predict of {len(dataset.trials)} trial(s)"
     check_request(args, dataset_budget(dataset, dt=args.dt, what=what))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
