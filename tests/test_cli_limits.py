@@ -27,6 +27,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import muscle_jax.cli.fit as cli_fit
 import muscle_jax.cli.simulate as cli_simulate
 import muscle_jax.cli.sweep as cli_sweep
 from muscle_jax import budget
@@ -231,6 +232,26 @@ def test_a_failed_write_is_exit_1_and_leaves_nothing(monkeypatch, capsys, tmp_pa
     assert lines[0].startswith(f"muscle-jax: error: cannot write output: {tmp_path}/.o.")
     assert lines[0].endswith("/trace.csv: No space left on device")
     assert not out.exists() and not list(tmp_path.glob(".o*"))
+
+
+@pytest.mark.parametrize(("resume", "status"), [(False, 1), (True, 2)])
+def test_a_fit_whose_checkpoint_cannot_be_written_is_exit_1(
+    resume, status, monkeypatch, capsys, tmp_path
+):
+    """Without ``--resume`` a fit's only file I/O is writing its checkpoint: exit 1. With it, the
+    checkpoint is read too, and an OSError is taken for an input that cannot be read."""
+    checkpoint = tmp_path / ".o.checkpoint"
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(checkpoint))
+
+    monkeypatch.setattr(cli_fit, "fit", full)
+    argv = ["fit", "--model", "mh", "--trials", "m1_ramp_-27", "--out", tmp_path / "o"]
+    got, stdout, lines = run([*argv, *(["--resume"] if resume else [])], capsys)
+    verb = "read input" if resume else "write output"
+    assert (got, stdout) == (status, "")
+    assert lines == [f"muscle-jax: error: cannot {verb}: {checkpoint}: No space left on device"]
+    assert not (tmp_path / "o").exists()
 
 
 def test_an_unexpected_error_is_one_line_not_a_traceback(monkeypatch, capsys, tmp_path):

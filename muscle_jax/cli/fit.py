@@ -4,6 +4,7 @@ params.json, fit.png)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -27,7 +28,7 @@ from muscle_jax.cli.options import (
     seed_arg,
     shown,
 )
-from muscle_jax.cli.output import claim_out, command_inputs
+from muscle_jax.cli.output import claim_out, command_inputs, writing
 from muscle_jax.cli.predict import dataset_traces
 from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_document
@@ -146,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
     check_request(args, request)
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     checkpoint = out.parent / f".{out.name}.checkpoint"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    with writing():
+        out.parent.mkdir(parents=True, exist_ok=True)
     device_mesh = mesh(args, len(dataset.trials))
     options = {
         "optimizer": args.optimizer,
@@ -157,21 +159,23 @@ def run(args: argparse.Namespace) -> int:
         "resume": args.resume,
         "mesh": device_mesh,
     }
-    if args.recipe:
-        result, _ = run_recipe(
-            args.model, params, dataset, dt=args.dt, checkpoint=checkpoint, **options
-        )
-    else:
-        batches = make_batches(dataset, params)
-        result = fit(
-            args.model,
-            params,
-            batches,
-            [n for n in free if n],
-            dt=args.dt,
-            checkpoint=checkpoint,
-            **options,
-        )
+    # Without --resume the fit reads no file: its only file I/O is writing the checkpoint.
+    with contextlib.nullcontext() if args.resume else writing():
+        if args.recipe:
+            result, _ = run_recipe(
+                args.model, params, dataset, dt=args.dt, checkpoint=checkpoint, **options
+            )
+        else:
+            batches = make_batches(dataset, params)
+            result = fit(
+                args.model,
+                params,
+                batches,
+                [n for n in free if n],
+                dt=args.dt,
+                checkpoint=checkpoint,
+                **options,
+            )
     command = command_line(args)
     # The trials the RMSE is over (with --recipe, those its stages used).
     used = tuple(t for t in dataset.trials if t.id in result.per_trial_rmse_N)
