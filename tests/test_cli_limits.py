@@ -19,6 +19,7 @@ import io
 import os
 import pwd
 import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -323,6 +324,26 @@ def test_odd_argument_values_end_in_a_message(argv, expected, capsys, monkeypatc
     assert status == 2 and stdout == ""
     assert expected in lines[-1]
     assert not [p for p in tmp_path.rglob("*") if p.is_file()]
+
+
+def test_a_hundred_thousand_cores_are_refused_in_a_fresh_process(tmp_path):
+    """``--cores 100000`` in a fresh process (JAX not started) ran past 2 minutes."""
+    out = tmp_path / "o"
+    argv = ["sweep", "--model", "h", "--cores", "100000", "--out", str(out)]
+    done = subprocess.run(
+        [sys.executable, "-m", "muscle_jax.cli", *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    most = max(64, len(os.sched_getaffinity(0)))
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.strip().splitlines() == [
+        f"muscle-jax: error: --cores 100000: at most {most} CPU devices"
+    ]
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("command", [None, *COMMANDS])

@@ -22,6 +22,7 @@ from muscle_jax.params import DEFAULT_SETS, load_params
 from muscle_jax.protocols import Ramp
 from muscle_jax.sharding import (
     MIN_CONTRACTIONS_PER_DEVICE,
+    available_cores,
     batch_mesh,
     split_mesh,
     use_cpu_cores,
@@ -32,6 +33,11 @@ from muscle_jax.sweep import SweepRow
 PROG = "muscle-jax"
 #: The built-in reference dataset (synthetic rat GM traces), the default of ``fit`` and others.
 REFERENCE_DATA = Path(__file__).resolve().parents[2] / "data" / "rat_gm"
+#: Most CPU devices ``--cores`` may ask for (or the cores this process may use, if more): a
+#: process with 256 devices started and ran in 15 s (imports included, 2 loaded cores), a sweep
+#: with ``--cores 100000`` had not finished after 2 minutes; devices beyond the cores only share
+#: them.
+MAX_CORES = 64
 #: Options whose value may be a negative number that argparse would take for an option.
 VALUE_OPTIONS = ("--velocity", "--velocities", "--amplitude", "--duration", "--after", "--dt")
 
@@ -262,14 +268,18 @@ def data_and_params(args: argparse.Namespace):
 def mesh(args: argparse.Namespace, batch: int) -> Mesh | None:
     """The mesh a batch of ``batch`` contractions is split along, or None (one device).
 
-    With ``--cores N`` the CPU runs as ``N`` devices (:func:`muscle_jax.use_cpu_cores`) and the
-    batch is split across them. Without it the CPU gets one device per core, unless ``XLA_FLAGS``
-    already sets the device count or JAX has already started in this process (``main`` called
-    from Python), and the batch is split where it gives every device at least
+    With ``--cores N`` (at most :data:`MAX_CORES`, or the cores this process may use if more)
+    the CPU runs as ``N`` devices (:func:`muscle_jax.use_cpu_cores`) and the batch is split
+    across them. Without it the CPU gets one device per core, unless ``XLA_FLAGS`` already sets
+    the device count or JAX has already started in this process (``main`` called from Python),
+    and the batch is split where it gives every device at least
     :data:`~muscle_jax.sharding.MIN_CONTRACTIONS_PER_DEVICE` contractions
     (:func:`~muscle_jax.sharding.split_mesh`).
     """
     if args.cores is not None:
+        most = max(MAX_CORES, available_cores())
+        if args.cores > most:
+            raise UsageError(f"--cores {args.cores}: at most {most} CPU devices")
         use_cpu_cores(args.cores)
         return batch_mesh() if len(jax.devices()) > 1 else None
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
