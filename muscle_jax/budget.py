@@ -34,8 +34,9 @@ TRACE_FIELDS = len(Trace._fields) - 1 + 4
 #: Bytes a float64 takes.
 FLOAT_BYTES = 8
 #: Copies of the traces a simulation holds at its peak (the scan's outputs, their concatenation
-#: with the first sample, the host copy): 64-1000 ED contractions of 0.35-2.3 s at dt 0.1 ms raised
-#: the peak resident memory by 320-460 bytes per contraction-sample, 2.9-4.1 x 14 x 8 bytes.
+#: with the first sample, the host copy): sweeps of 1000 ED contractions of 0.35 s and of 128 of
+#: 2.35 s at dt 0.1 ms raised the peak resident memory by 320 and 460 bytes per contraction-sample,
+#: 2.9 and 4.1 x 14 x 8 bytes.
 FORWARD_COPIES = 4
 #: The fitting gradient's memory per contraction-sample with checkpointing (REMAT_STEPS = 50):
 #: 54-58 MB of XLA buffers for 64 contractions of 10,001 samples (91 bytes each;
@@ -45,11 +46,11 @@ GRADIENT_BYTES_PER_SAMPLE = 100
 #: 64 x 100,000 steps (203 bytes; benchmarks/memory.json); a rematerialised chunk costs this per
 #: step while it is recomputed.
 STEP_BYTES = 210
-#: Default most CE steps of one request: 1-1.5 minutes of a batch (0.6-0.8 million steps/s for
-#: batches of 128-1000 ED contractions on 2 shared cores), 2.5-5.5 minutes of a single ramp and
-#: its reference (0.15-0.36 million steps/s), and 7.8 times the largest request of the README,
-#: docs and benchmarks (value and gradient over 64 contractions of 10 s at dt 0.1 ms: 6.4
-#: million).
+#: Default most CE steps of one request: 1-1.5 minutes of a batch (0.6-0.8 million steps/s,
+#: compilation included, for those two sweeps on 2 shared cores), 2.5-5.5 minutes of a single
+#: ramp and its reference (0.15-0.36 million steps/s, compiled), and 7.8 times the largest
+#: request of the README, docs and benchmarks (value and gradient over 64 contractions of 10 s at
+#: dt 0.1 ms: 6.4 million).
 DEFAULT_MAX_STEPS = 50_000_000
 #: Default most memory: this fraction of the physical memory.
 MEMORY_FRACTION = 0.5
