@@ -306,6 +306,7 @@ def test_find_peaks_matches_the_pattern_definition(steps, min_run):
 
 def test_smoothing_filter_against_scipy():
     from scipy import signal
+
     b, a = wl.butterworth(0.05)
     b_ref, a_ref = signal.butter(2, 0.05)
     np.testing.assert_allclose(b, b_ref, rtol=1e-12)
