@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     dt = time_step(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
     what = f"predict of {len(dataset.trials)} trial(s)"
-    check_request(args, dataset_budget(dataset, dt=args.dt, what=what))
+    check_request(args, dataset_budget(dataset, dt=dt, what=what))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
     ids, time, measured, simulated = dataset_traces(args.model, params, dataset, dt, device_mesh)
