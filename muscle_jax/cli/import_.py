@@ -1,5 +1,6 @@
 """``muscle-jax import``: a wide lab export (one time column, then force/length columns per trial)
-as a dataset folder (manifest.json, one CSV per trial, overview.png; :mod:`muscle_jax.importing`).
+as a dataset folder (manifest.json, one CSV per trial, overview.png; :mod:`muscle_jax.importing`),
+or ``.ddf`` recordings, a file or a folder of them (:mod:`muscle_jax.cli.import_ddf`).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from muscle_jax.cli import import_ddf
 from muscle_jax.cli.options import PROG, UsageError, path_arg
 from muscle_jax.cli.output import writing
 from muscle_jax.datasets import Dataset
@@ -35,7 +37,18 @@ def add_parser(commands) -> None:
         "trial is comes from a mapping file (docs/importing.md) or the options below, which "
         "override it. Warnings and notes go to stderr.",
     )
-    parser.add_argument("file", type=path_arg, metavar="FILE", help="the export (CSV)")
+    parser.add_argument(
+        "file",
+        type=path_arg,
+        metavar="FILE",
+        help="the export (CSV), or a .ddf file or a folder of them (docs/ddf.md)",
+    )
+    parser.add_argument(
+        "--gear-ratio",
+        type=float,
+        metavar="R",
+        help=".ddf only: the lever's arm ratio, force x R, position / R (default 1)",
+    )
     parser.add_argument("--mapping", type=path_arg, metavar="MAP.json", help="mapping file")
     parser.add_argument("--muscle", metavar="NAME", help="what muscle")
     parser.add_argument("--temperature", type=float, metavar="C", help="temperature (degrees C)")
@@ -91,6 +104,10 @@ def import_summary(report: ImportReport, dataset: Dataset, out: Path) -> dict[st
 
 
 def run(args: argparse.Namespace) -> int:
+    if import_ddf.is_ddf_source(args.file):
+        return import_ddf.run(args)
+    if args.gear_ratio is not None:
+        raise UsageError("--gear-ratio: only for a .ddf file or a folder of them")
     out = args.out
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")

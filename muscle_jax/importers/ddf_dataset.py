@@ -217,6 +217,7 @@ def ddf_dataset(
     muscle: str | None = None,
     length_offset_mm: float | None = None,
     provenance: str | None = None,
+    temperature_C: float | None = None,
 ) -> Dataset:
     """The ``.ddf`` files ``paths`` as one dataset, one trial per file, ids from the file names
     (:func:`trial_id`). Raises :class:`~muscle_jax.errors.DataImportError` with one line naming
@@ -241,7 +242,7 @@ def ddf_dataset(
     names: Sequence[str] = [p.name for p in files]
     return Dataset(
         muscle=muscle,
-        temperature_C=None,
+        temperature_C=temperature_C,
         provenance=provenance
         if provenance is not None
         else "Aurora Scientific DMC .ddf recording(s): " + ", ".join(names),
