@@ -1,11 +1,14 @@
-"""Work-loop plots in the force-length plane (matplotlib, Agg canvas, never ``pyplot``, so
-nothing enters global figure state and no display is needed)."""
+"""Work-loop plots in the force-length plane, and twitch or tetanus force traces with their
+timing marked (matplotlib, Agg canvas, never ``pyplot``, so nothing enters global figure state
+and no display is needed)."""
 
 from __future__ import annotations
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from muscle_jax.analysis.timing import IsometricTiming
 from muscle_jax.analysis.workloop import WorkLoop
 
 
@@ -28,4 +31,30 @@ def plot_workloop(loop: WorkLoop, *, title: str) -> Figure:
     ax.set_ylabel("force (N)")
     ax.set_title(title)
     ax.legend(loc="best", fontsize="small", title=f"cycles {loop.definition!r}")
+    return fig
+
+
+def plot_timing(
+    time_s: np.ndarray, force_N: np.ndarray, timing: IsometricTiming, *, title: str
+) -> Figure:
+    """The force trace (N against ms) of a twitch or tetanus with its timing marked: the
+    stimulation onset, the peak and each rising and relaxing set point, as dots labelled with
+    their time (ms)."""
+    fig = Figure(figsize=(7.0, 4.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    t_ms = np.asarray(time_s, dtype=float) * 1e3
+    ax.plot(t_ms, force_N, color="0.3", linewidth=1.0, label="force")
+    marks = [
+        ("stimulation", timing.time_stim_s, timing.force_stim_N),
+        ("peak", timing.time_peak_s, timing.force_peak_N),
+    ]
+    marks += [(f"rising {p.percent:g} %", p.time_s, p.force_N) for p in timing.rising]
+    marks += [(f"relaxing {p.percent:g} %", p.time_s, p.force_N) for p in timing.relaxing]
+    for name, t, force in marks:
+        ax.plot([t * 1e3], [force], "o", markersize=5, label=f"{name}: {t * 1e3:.1f} ms")
+    ax.set_xlabel("time (ms)")
+    ax.set_ylabel("force (N)")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize="small")
     return fig
