@@ -181,12 +181,15 @@ def ddf_trial(
                 muscle_scale(muscle),
                 {
                     "time": Column(recording.time_s, "the sample times", 1.0),
-                    "length": Column(l_m, f"channel {recording.length_channel} (length)", 1.0),
+                    "length": Column(
+                        recording.length_mm, f"channel {recording.length_channel} (length)", 1.0
+                    ),
                     "force": Column(recording.force_N, f"channel {recording.force_channel}", 1.0),
                 },
                 bool(recording.pulse_onsets_s.size),
             )
         ],
+        offset_mm=offset,
     )
     try:
         protocol = make_protocol(recording.time_s, l_m, recording.stim)
