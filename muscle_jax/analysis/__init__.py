@@ -1,9 +1,10 @@
 """Analyses of measured recordings and simulated traces alike (NumPy, no JAX):
 :mod:`muscle_jax.analysis.workloop` (work-loop cycles, net work and power, instantaneous power),
 :mod:`muscle_jax.analysis.timing` (twitch and tetanus timing),
-:mod:`muscle_jax.analysis.recording` (a ``.ddf`` recording analysed by its kind) and
-:mod:`muscle_jax.analysis.plots` (loop plots in the force-length plane; imported on its own, so
-that the analyses need no matplotlib)."""
+:mod:`muscle_jax.analysis.recording` (a ``.ddf`` recording analysed by its kind),
+:mod:`muscle_jax.analysis.trials` (a dataset's trial analysed by its kind; imported on its own, as
+it reads datasets) and :mod:`muscle_jax.analysis.plots` (loop plots in the force-length plane,
+timed force traces; imported on its own, so that the analyses need no matplotlib)."""
 
 from muscle_jax.analysis.recording import (
     RecordingAnalysis,
