@@ -21,7 +21,7 @@ from typing import Any
 from muscle_jax.analysis.recording import RecordingAnalysis
 from muscle_jax.analysis.trials import analyze_trial
 from muscle_jax.analysis.workloop import CONVENTIONS, CYCLE_DEFINITIONS
-from muscle_jax.cli.options import UsageError, finite_tree
+from muscle_jax.cli.options import UsageError, finite_tree, path_arg
 from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.datasets import Trial, load_dataset
 from muscle_jax.errors import AnalysisError
@@ -46,7 +46,7 @@ def add_parser(commands) -> None:
         "loop's cycles (net work and net power), a twitch's or tetanus's timing. Writes "
         f"{TABLE_CSV}, {TABLE_JSON} and plots to the output folder.",
     )
-    parser.add_argument("dataset", type=Path, metavar="DIR", help="dataset folder")
+    parser.add_argument("dataset", type=path_arg, metavar="DIR", help="dataset folder")
     parser.add_argument(
         "--cycles",
         metavar="K-M|K,L,...",
@@ -66,7 +66,7 @@ def add_parser(commands) -> None:
         "'closed' is the closed loop's area and work x frequency (default %(default)s)",
     )
     parser.add_argument(
-        "--out", type=Path, metavar="DIR", help="output folder (default: out/analyze-<dataset>)"
+        "--out", type=path_arg, metavar="DIR", help="output folder (default: out/analyze-<dataset>)"
     )
     parser.add_argument(
         "--force", action="store_true", help="overwrite result files already in the output folder"
