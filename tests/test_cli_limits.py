@@ -350,7 +350,7 @@ def test_a_hundred_thousand_cores_are_refused_in_a_fresh_process(tmp_path):
 def test_help(command, capsys):
     status, stdout, lines = run(["--help"] if command is None else [command, "--help"], capsys)
     assert status == 0 and lines == [] and stdout.startswith("usage: muscle-jax")
-    if command not in (None, "import"):
+    if command not in (None, "import", "analyze"):
         assert "--max-steps N" in stdout and "--max-memory GB" in stdout
 
 

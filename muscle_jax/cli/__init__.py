@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     for module in COMMANDS.values():
         module.add_parser(commands)
     for name, command in commands.choices.items():
-        if name != "import":
+        if name not in ("import", "analyze"):
             add_limits(command)
         command.add_argument(
             "--no-cache",
