@@ -26,8 +26,9 @@ import numpy as np
 from baseline_scipy import Constants, active_state, pee_force, rest_length, see_force
 from scipy.optimize import least_squares
 
-#: Largest CE speed of one step (``l_oce``/s), the bracket of the step's solve.
-V_BOUND = 50.0
+#: Largest CE speed of one step (``l_oce``/s), the bracket of the step's solve, as in
+#: ``muscle_jax.models.base.V_BOUND``.
+V_BOUND = 200.0
 #: Most Newton iterations per step; a step stops earlier once ``|residual| <= 1000 eps F_o``.
 MAX_ITERATIONS = 30
 

@@ -27,6 +27,7 @@ from muscle_jax.errors import (  # noqa: E402
     ParameterError,
     ProtocolError,
     ResourceError,
+    SolverError,
 )
 from muscle_jax.importing import import_wide, load_mapping, write_import  # noqa: E402
 from muscle_jax.models import MODELS, Model, Params  # noqa: E402
@@ -44,6 +45,7 @@ from muscle_jax.protocols import (  # noqa: E402
 )
 from muscle_jax.sharding import batch_mesh, use_cpu_cores  # noqa: E402
 from muscle_jax.simulate import DEFAULT_DT, Trace, simulate  # noqa: E402
+from muscle_jax.status import SolverStatus, solver_status  # noqa: E402
 from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep  # noqa: E402
 
 __all__ = [
@@ -61,6 +63,8 @@ __all__ = [
     "ProtocolError",
     "Ramp",
     "ResourceError",
+    "SolverError",
+    "SolverStatus",
     "SweepRow",
     "Trace",
     "Trial",
@@ -80,6 +84,7 @@ __all__ = [
     "save_params",
     "select_trials",
     "simulate",
+    "solver_status",
     "stack",
     "stretch_shortening",
     "subject_muscle",

@@ -38,3 +38,9 @@ class ResourceError(MuscleJaxError):
     """A request would take more CE steps or memory than the limits allow
     (:func:`muscle_jax.budget.check_budget`); the message gives the estimate, the limit and how
     to raise it."""
+
+
+class SolverError(MuscleJaxError):
+    """A simulation's implicit CE step did not solve its force balance (the solver status of a
+    trace, :func:`muscle_jax.solver_status`); the message names the contraction, the time and
+    the residual."""

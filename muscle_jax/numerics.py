@@ -10,6 +10,10 @@ Gradients do not flow through the iterations: :func:`solve_increasing` different
 root implicitly (implicit function theorem, a ``jax.custom_jvp`` rule),
 ``d dl / d theta = -(d r / d theta) / (d r / d dl)``: exact at convergence and as cheap as one
 extra residual evaluation. Reverse mode transposes the same linear rule.
+
+:func:`solve_increasing_residual` also returns the residual of the root, from which the solver
+status of a step is judged (docs/numerics.md, "Solver status"): the loop's last one, evaluated
+again at the root only where it exceeds the status tolerance.
 """
 
 from __future__ import annotations
@@ -79,13 +83,31 @@ def solve_increasing(residual, x0, lo, hi, iterations: int, tolerance):
         the residual at the root can reorder the bracket and send the next iterate to a bisection
         point far from the root.
     """
+    x, _ = solve_increasing_residual(residual, x0, lo, hi, iterations, tolerance, jnp.inf)
+    return x
+
+
+def solve_increasing_residual(residual, x0, lo, hi, iterations: int, tolerance, recheck):
+    """:func:`solve_increasing`'s root ``x`` and a residual ``r`` for it, with no derivative.
+
+    The loop's last iterate is the root where the loop stopped on it (``|r| <= tolerance``) or
+    at a bound (a clipped root); otherwise the root is one safeguarded Newton update past it,
+    whose residual the loop did not evaluate. ``r`` is the loop's last residual where that is at
+    most ``recheck`` (an upper estimate of the root's own in the loop's quadratic convergence),
+    and the residual evaluated at the root where some member of the batch exceeds ``recheck``
+    (one ``lax.cond`` for the whole batch, :func:`batch_any`). With ``recheck`` the tolerance a
+    caller judges ``|r|`` by, the extra evaluation is made only where a step may fail: an
+    accepted ``r`` is never the estimate of a failure, and a failure is never a stale estimate.
+    """
     f, consts = jax.closure_convert(residual, x0)
-    return _solve(f, iterations, x0, lo, hi, tolerance, *consts)
+    x, r = _solve(f, iterations, x0, lo, hi, tolerance, recheck, *consts)
+    return x, lax.stop_gradient(r)
 
 
-def _newton(f, iterations, x0, lo, hi, tolerance, consts):
+def _newton(f, iterations, x0, lo, hi, tolerance, recheck, consts):
     """``iterations`` safeguarded Newton updates from ``x0``, each from the residual and slope at
-    the current iterate.
+    the current iterate. Returns the root and its residual as
+    :func:`solve_increasing_residual` describes (``recheck``).
 
     The loop carries the residual and slope of the current iterate, evaluated at the end of the
     previous pass, packed as one complex number ``r + i dr``: XLA's CPU backend has no
@@ -127,23 +149,25 @@ def _newton(f, iterations, x0, lo, hi, tolerance, consts):
 
     start = jnp.clip(lax.stop_gradient(x0), lo, hi)
     if iterations < 1:
-        return start
+        return start, f(start, *consts)
     carry = lax.while_loop(unfinished, body, (0, start, lo, hi, evaluate(start)))
     _, x, a, b, rd = carry
     x, _, _ = update(x, a, b, rd)
-    return x
+    r = jnp.real(rd)
+    suspect = batch_any(jnp.abs(r) > recheck)
+    return x, lax.cond(suspect, lambda: f(x, *consts), lambda: r)
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0, 1))
-def _solve(f, iterations, x0, lo, hi, tolerance, *consts):
-    return _newton(f, iterations, x0, lo, hi, tolerance, consts)
+def _solve(f, iterations, x0, lo, hi, tolerance, recheck, *consts):
+    return _newton(f, iterations, x0, lo, hi, tolerance, recheck, consts)
 
 
 @_solve.defjvp
 def _solve_jvp(f, iterations, primals, tangents):
-    x0, lo, hi, tolerance, *consts = primals
-    _, dlo, dhi, _, *dconsts = tangents
-    x = _newton(f, iterations, x0, lo, hi, tolerance, consts)
+    x0, lo, hi, tolerance, recheck, *consts = primals
+    _, dlo, dhi, _, _, *dconsts = tangents
+    x, r_loop = _newton(f, iterations, x0, lo, hi, tolerance, recheck, consts)
     r, dr_dx = jax.jvp(lambda y: f(y, *consts), (x,), (jnp.ones_like(x),))
     # Rematerialised: reverse mode keeps the root and the constants, not every intermediate of
     # the residual in every step (about 7 % of a gradient's time at batch 16 to 256).
@@ -152,4 +176,4 @@ def _solve_jvp(f, iterations, primals, tangents):
     dx = -safe_divide(dr_dtheta, dr_dx)
     clipped = jnp.abs(r) > tolerance
     dx = jnp.where(clipped & (x <= lo), dlo, jnp.where(clipped & (x >= hi), dhi, dx))
-    return x, dx
+    return (x, r_loop), (dx, jnp.zeros_like(r_loop))

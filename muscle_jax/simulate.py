@@ -10,6 +10,11 @@ are therefore scanned in chunks of about :data:`REMAT_STEPS` CE steps whose body
 rematerialised (``jax.checkpoint``): the backward pass stores only the state at each chunk's
 start and recomputes the chunk's steps, so memory grows with the number of chunks, not of steps
 (docs/numerics.md, "Checkpointing"; ``python benchmarks/memory.py``).
+
+Every sample also records how the implicit CE steps since the previous one were solved: the
+largest force residual and the worst status code of those steps (the way diffrax returns a result
+code rather than raising inside a compiled, batched solve); :func:`muscle_jax.solver_status`
+summarises them.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from jax import lax
 
 from muscle_jax.errors import ProtocolError
 from muscle_jax.models import MODELS, Model, Params
-from muscle_jax.models.base import observe
+from muscle_jax.models.base import observe, solve_status
 from muscle_jax.params import check_params
 from muscle_jax.protocols import Protocol, check_protocol
 
@@ -49,6 +54,11 @@ class Trace(NamedTuple):
       F_history: history force, N (``F_o dFh`` for MH, ``F_o dF_ed`` for ED, zero for H).
       history: the model's history state (MH: ``R_ec, R_co``; ED: ``X_a, X_b, X_c, X_D``; in
         ``l_oce``).
+      residual: the largest ``|F_ce - F_see|`` of the CE steps since the previous sample (N; at
+        the first sample, that of the initial state's solve).
+      status: the worst solver status code of those steps (int8): 0 solved, 1 not solved, 2
+        clipped at the velocity bound (:data:`muscle_jax.models.base.SOLVED`, ``UNSOLVED``,
+        ``CLIPPED``; docs/numerics.md, "Solver status").
     """
 
     time: jnp.ndarray
@@ -62,6 +72,8 @@ class Trace(NamedTuple):
     F: jnp.ndarray
     F_history: jnp.ndarray
     history: Any
+    residual: jnp.ndarray
+    status: jnp.ndarray
 
 
 def resolve_model(model: str | Model) -> Model:
@@ -156,15 +168,23 @@ def _simulate(
     n_sub = substeps(protocol, dt)
     fractions = jnp.arange(1, n_sub + 1, dtype=dtype) / n_sub
 
+    def solved(state):
+        return state.residual, solve_status(params.muscle, state.residual, state.dl, dt)
+
     def interval(state, xs):
         l_start, l_end, S = xs
 
-        def one_step(state, fraction):
+        def one_step(carry, fraction):
+            state, worst, code = carry
             l_now = l_start + (l_end - l_start) * fraction
-            return model.step(params, state, l_now, S, dt, iterations), None
+            state = model.step(params, state, l_now, S, dt, iterations)
+            residual, status = solved(state)
+            return (state, jnp.maximum(worst, residual), jnp.maximum(code, status)), None
 
-        state, _ = lax.scan(one_step, state, fractions)
-        return state, observe(model, params, state, l_end, dt)
+        zero = jnp.zeros_like(state.residual)
+        carry = (state, zero, jnp.zeros(zero.shape, jnp.int8))
+        (state, worst, code), _ = lax.scan(one_step, carry, fractions)
+        return state, (observe(model, params, state, l_end, dt), worst, code)
 
     state0 = model.init(params, l_m[0])
     xs = (l_m[:-1], l_m[1:], stim[:-1])
@@ -173,9 +193,13 @@ def _simulate(
         _, outs = _remat_scan(interval, state0, xs, chunk)
     else:
         _, outs = lax.scan(interval, state0, xs)
-    first = observe(model, params, state0, l_m[0], dt)
-    outs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, outs)
-    return Trace(time=time, l_m=l_m, stimulation=stim, **outs._asdict())
+    first = (observe(model, params, state0, l_m[0], dt), *solved(state0))
+    (outs, residual, status) = jax.tree_util.tree_map(
+        lambda a, b: jnp.concatenate([a[None], b]), first, outs
+    )
+    return Trace(
+        time=time, l_m=l_m, stimulation=stim, **outs._asdict(), residual=residual, status=status
+    )
 
 
 def simulate(

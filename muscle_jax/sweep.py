@@ -29,6 +29,7 @@ from muscle_jax.simulate import (
     resolve_model,
     simulate,
 )
+from muscle_jax.status import SolverStatus, solver_status
 
 
 def sweep(
@@ -97,11 +98,14 @@ class SweepRow(NamedTuple):
 
 
 class IsokineticSweep(NamedTuple):
-    """Rows, the ramp traces and their isometric references (batched :class:`Trace`)."""
+    """Rows, the ramp traces and their isometric references (batched :class:`Trace`), and the
+    solver status of them all (:func:`muscle_jax.solver_status`; a contraction is named by its
+    ramp's velocity, ``"-27 mm/s"``, or ``"-27 mm/s isometric reference"``)."""
 
     rows: list[SweepRow]
     traces: Trace
     references: Trace
+    status: SolverStatus
 
 
 def isokinetic_sweep(
@@ -140,5 +144,8 @@ def isokinetic_sweep(
                 force_isometric_after_N=float(force[n + i, off]),
             )
         )
+    labels = [f"{r.velocity:g} mm/s" for r in ramps]
+    status = solver_status(traces, labels + [f"{v} isometric reference" for v in labels])
     split = jax.tree_util.tree_map
-    return IsokineticSweep(rows, split(lambda a: a[:n], traces), split(lambda a: a[n:], traces))
+    ramp_traces, reference_traces = split(lambda a: a[:n], traces), split(lambda a: a[n:], traces)
+    return IsokineticSweep(rows, ramp_traces, reference_traces, status)

@@ -10,6 +10,10 @@ A model is a pair of pure functions, ``init(params, l_m, S) -> state`` and
    wherever the CE is stiff against the SEE (low ``Q`` in H and MH, always in ED), so every model
    takes the implicit step, solved by :func:`muscle_jax.numerics.solve_increasing`;
 3. updates the model's history state with the solved ``dl``.
+
+Each step also keeps the force residual its solve ended with (``State.residual``), from which
+:func:`solve_status` tells a solved step from an unsolved or a clipped one (docs/numerics.md,
+"Solver status").
 """
 
 from __future__ import annotations
@@ -22,11 +26,27 @@ from jax import lax
 
 from muscle_jax.activation import activation_step, active_state
 from muscle_jax.elements import SQUARE_EXPONENT, Muscle, pee_force, see_force, see_length
-from muscle_jax.numerics import batch_all, solve_increasing
+from muscle_jax.numerics import batch_all, solve_increasing_residual
 
 #: Largest CE speed one step may take (``l_oce``/s): the bracket of the implicit step. Far above
-#: any physiological speed; reached only when the CE is pulled out of a relaxing muscle.
-V_BOUND = 50.0
+#: any physiological speed (``fv_vmax`` is 5-15 ``l_oce``/s); reached where the CE is pulled out
+#: of a relaxing muscle, or where no force balance exists at all. At 50 ``l_oce``/s the ED CE,
+#: which has no force-velocity curve, hit it in the first millisecond of stimulation in 24 of the
+#: paper's 28 contractions, leaving up to 1e-3 ``F_o`` of the force balance unsolved; at 200 none
+#: does (docs/numerics.md, "Solver status").
+V_BOUND = 200.0
+
+#: Largest ``|F_ce - F_see|`` (fraction of ``F_o``) at which a step's force balance counts as
+#: solved in the solver status: 1e-4 ``F_o``, 15 times below the scheme's accuracy (0.15 %
+#: ``F_o``, docs/numerics.md) and 90 times above the largest residual of the paper's protocols
+#: and the reference dataset in float64 (:func:`status_tolerance`; docs/numerics.md, "Solver
+#: status").
+STATUS_TOLERANCE = 1e-4
+
+#: Solver status codes of a step, or of a sample (the worst of its steps): the force balance
+#: solved; not solved (the residual above :func:`status_tolerance` after the Newton iterations);
+#: the step clipped at the velocity bound :data:`V_BOUND` with the balance not holding.
+SOLVED, UNSOLVED, CLIPPED = 0, 1, 2
 
 
 class Params(NamedTuple):
@@ -44,12 +64,15 @@ class State(NamedTuple):
       l_ce: CE length (mm).
       dl: CE length change over the last step (mm); ``dl / dt`` is the CE velocity.
       history: the model's history state (empty for H).
+      residual: ``|F_ce - F_see|`` that the last step's solve ended with (N;
+        :func:`muscle_jax.numerics.solve_increasing_residual`).
     """
 
     q: jnp.ndarray
     l_ce: jnp.ndarray
     dl: jnp.ndarray
     history: Any
+    residual: jnp.ndarray
 
 
 class Outputs(NamedTuple):
@@ -82,9 +105,28 @@ def force_tolerance(m: Muscle, like):
     return 1e3 * jnp.finfo(jnp.result_type(like)).eps * m.F_o
 
 
+def status_tolerance(m: Muscle, like):
+    """Force residual (N) up to which a step counts as solved in the solver status: the larger of
+    :data:`STATUS_TOLERANCE` ``F_o`` and the Newton loop's stopping tolerance
+    :func:`force_tolerance` (the larger in float32, 1.2e-4 ``F_o``: every step the loop stopped
+    on counts as solved)."""
+    return jnp.maximum(STATUS_TOLERANCE * m.F_o, force_tolerance(m, like))
+
+
+def solve_status(m: Muscle, residual, dl, dt):
+    """The status code of a step (:data:`SOLVED`, :data:`UNSOLVED` or :data:`CLIPPED`) from the
+    residual its solve ended with (N) and its CE length change ``dl`` (mm): unsolved where the
+    residual exceeds :func:`status_tolerance`, clipped where moreover ``|dl|`` is at the bound
+    ``V_BOUND l_oce dt`` (the balance holds at no speed up to the bound)."""
+    unsolved = residual > status_tolerance(m, residual)
+    clipped = jnp.abs(dl) >= V_BOUND * m.l_oce * dt
+    return jnp.where(unsolved, jnp.where(clipped, CLIPPED, UNSOLVED), SOLVED).astype(jnp.int8)
+
+
 def rest_length(p: Params, l_m, Q, active_force):
     """CE length of a muscle held isometric at MTC length ``l_m`` with active state ``Q`` and no
-    history: ``active_force(Q, l_ce) = F_see(l_m - l_ce)``, the consistent initial state (mm)."""
+    history: ``active_force(Q, l_ce) = F_see(l_m - l_ce)``, the consistent initial state (mm),
+    and ``|F_ce - F_see|`` there (N)."""
     m = p.muscle
     hi = l_m - m.l_osee
     lo = l_m - see_length(m, 2.0 * m.F_o)
@@ -92,7 +134,11 @@ def rest_length(p: Params, l_m, Q, active_force):
     def residual(l_ce):
         return active_force(Q, l_ce) - see_force(m, l_m - l_ce)
 
-    return solve_increasing(residual, hi, lo, hi, 60, force_tolerance(m, l_m))
+    tolerance = force_tolerance(m, l_m)
+    l_ce, r = solve_increasing_residual(
+        residual, hi, lo, hi, 60, tolerance, status_tolerance(m, l_m)
+    )
+    return l_ce, jnp.abs(r)
 
 
 def initial_state(p: Params, l_m, active_force, history) -> State:
@@ -100,8 +146,8 @@ def initial_state(p: Params, l_m, active_force, history) -> State:
     m = p.muscle
     q = jnp.zeros_like(l_m)
     Q = active_state(m, q)
-    l_ce = rest_length(p, l_m, Q, active_force)
-    return State(q=q, l_ce=l_ce, dl=jnp.zeros_like(l_ce), history=history)
+    l_ce, residual = rest_length(p, l_m, Q, active_force)
+    return State(q=q, l_ce=l_ce, dl=jnp.zeros_like(l_ce), history=history, residual=residual)
 
 
 def square_see(m: Muscle):
@@ -111,7 +157,8 @@ def square_see(m: Muscle):
 
 
 def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force, square=None):
-    """Steps 1 and 2 above: the new ``q``, ``Q`` and the solved CE length change ``dl`` (mm).
+    """Steps 1 and 2 above: the new ``q``, ``Q``, the solved CE length change ``dl`` (mm) and
+    the ``|F_ce - F_see|`` (N) its solve ended with.
 
     ``ce_force(Q, dl)`` is the model's CE force (N) at the end of a step of length change ``dl``.
     Where every contraction of the batch has a quadratic SEE (:func:`square_see`), the force
@@ -127,18 +174,21 @@ def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force, squ
     Q = active_state(m, q)
     bound = V_BOUND * m.l_oce * dt
     tolerance = force_tolerance(m, l_m)
+    recheck = status_tolerance(m, l_m)
 
     def solve(square: bool):
         def residual(dl):
             return ce_force(Q, dl) - see_force(m, l_m - state.l_ce - dl, square=square)
 
-        return solve_increasing(residual, state.dl, -bound, bound, iterations, tolerance)
+        return solve_increasing_residual(
+            residual, state.dl, -bound, bound, iterations, tolerance, recheck
+        )
 
     if square is None:
-        dl = lax.cond(square_see(m), lambda: solve(True), lambda: solve(False))
+        dl, r = lax.cond(square_see(m), lambda: solve(True), lambda: solve(False))
     else:
-        dl = solve(bool(square))
-    return q, Q, dl
+        dl, r = solve(bool(square))
+    return q, Q, dl, jnp.abs(r)
 
 
 def observe(model: Model, p: Params, state: State, l_m, dt) -> Outputs:

@@ -43,9 +43,9 @@ def step(p: Params, state: State, l_m, S, dt, iterations: int, square=None) -> S
         history = ed_step_force(c, held, Q, dl * per_l_oce)
         return ed_active_force(p, Q, state.l_ce + dl) + m.F_o * history
 
-    q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
+    q, Q, dl, residual = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
     history = ed_induce(c, state.history, Q, dl * per_l_oce, dt)
-    return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history)
+    return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history, residual=residual)
 
 
 def history_force(p: Params, state: State, Q, v_hat):

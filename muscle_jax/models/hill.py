@@ -41,8 +41,8 @@ def step(p: Params, state: State, l_m, S, dt, iterations: int, square=None) -> S
         v_hat = dl / (dt * m.l_oce)
         return hill_active_force(p, Q, state.l_ce + dl) * force_velocity(m, v_hat)
 
-    q, _, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
-    return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=())
+    q, _, dl, residual = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
+    return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=(), residual=residual)
 
 
 def history_force(p: Params, state: State, Q, v_hat):

@@ -44,9 +44,9 @@ def step(p: Params, state: State, l_m, S, dt, iterations: int, square=None) -> S
         history = mh_step_force(c, held, Q, dl * per_l_oce, v_hat, l_ce * per_l_oce, m.v_tau)
         return hill + m.F_o * history
 
-    q, Q, dl = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
+    q, Q, dl, residual = implicit_step(p, state, l_m, S, dt, iterations, ce_force, square)
     history = mh_induce(c, state.history, Q, dl * per_l_oce, dl * per_step, m.v_tau, dt, v_ef)
-    return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history)
+    return State(q=q, l_ce=state.l_ce + dl, dl=dl, history=history, residual=residual)
 
 
 def history_force(p: Params, state: State, Q, v_hat):
