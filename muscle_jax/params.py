@@ -91,6 +91,64 @@ TESTED_RANGES: dict[str, tuple[float, float]] = {
 }
 
 
+#: The physical range of each constant that has one (units as in the parameter files), with what
+#: bounds it: values outside describe no muscle and are refused (:func:`load_params`,
+#: :func:`check_params`). Far wider than :data:`TESTED_RANGES`. ``see_s`` is bounded through the
+#: strain it gives the SEE at ``F_o`` (:data:`SEE_STRAIN_AT_F_O`).
+PHYSICAL_RANGES: dict[str, tuple[float, float, str, str]] = {
+    "F_o": (1e-3, 1e5, "N", "from a fibre bundle to the largest muscles"),
+    "l_oce": (0.1, 1000.0, "mm", "from a fibre bundle to the longest fibres"),
+    "l_osee": (0.01, 1000.0, "mm", "from a fibre bundle to the longest tendons"),
+    "see_u": (1.0, 4.0, "", "a tendon stiffens with stretch, at most as the 4th power"),
+    "fv_vmax": (0.1, 100.0, "l_oce/s", "from the slowest to the fastest fibres"),
+    "tau_rise": (1e-4, 10.0, "s", "activation rises within 0.1 ms to 10 s"),
+    "tau_decay": (1e-4, 10.0, "s", "activation decays within 0.1 ms to 10 s"),
+}
+#: The SEE strain at ``F_o``, ``(F_o / see_s)**(1 / see_u) / l_osee`` (Eq 1), that bounds
+#: ``see_s``: a tendon stretches by about 2-10 % of its slack length at ``F_o``; 0.01 % (3 um
+#: for a 30 mm tendon) is a rigid rod, on which the implicit CE step no longer solves its force
+#: balance at the default ``dt`` (docs/numerics.md, "Solver status"), and 100 % is no tendon.
+SEE_STRAIN_AT_F_O = (1e-4, 1.0)
+
+
+def _out_of_range(name: str, value, where: str) -> None:
+    """Raise :class:`ParameterError` where ``value`` (a number or an array) leaves the physical
+    range of ``name`` (:data:`PHYSICAL_RANGES`)."""
+    if name not in PHYSICAL_RANGES:
+        return
+    lo, hi, unit, why = PHYSICAL_RANGES[name]
+    a = np.asarray(value, dtype=float)
+    outside = (a < lo) | (a > hi)
+    if np.any(outside):
+        bad = float(a[outside].flat[0])
+        unit = f" {unit}" if unit else ""
+        raise ParameterError(
+            f"{where}: key {name!r} = {bad:g}{unit} is outside its physical range "
+            f"[{lo:g}, {hi:g}]{unit} ({why})"
+        )
+
+
+def _see_out_of_range(F_o, see_s, see_u, l_osee, where: str) -> None:
+    """Raise :class:`ParameterError` where ``see_s`` gives an SEE strain at ``F_o`` outside
+    :data:`SEE_STRAIN_AT_F_O` (arrays broadcast)."""
+    F_o, see_s, see_u, l_osee = np.broadcast_arrays(
+        *(np.asarray(x, float) for x in (F_o, see_s, see_u, l_osee))
+    )
+    e_lo, e_hi = SEE_STRAIN_AT_F_O
+    s_lo, s_hi = F_o / (e_hi * l_osee) ** see_u, F_o / (e_lo * l_osee) ** see_u
+    outside = (see_s < s_lo) | (see_s > s_hi)
+    if np.any(outside):
+        i = np.flatnonzero(outside)[0]
+        s, u, lo, hi = (float(x.flat[i]) for x in (see_s, see_u, s_lo, s_hi))
+        strain = (float(F_o.flat[i]) / s) ** (1.0 / u) / float(l_osee.flat[i])
+        raise ParameterError(
+            f"{where}: key 'see_s' = {s:g} N/mm^{u:g} is outside its physical range "
+            f"[{lo:.3g}, {hi:.3g}] N/mm^{u:g} for F_o = {float(F_o.flat[i]):g} N and l_osee = "
+            f"{float(l_osee.flat[i]):g} mm: it stretches the SEE by {100 * strain:.3g} % of "
+            f"l_osee at F_o, a tendon by {100 * e_lo:g} % to {100 * e_hi:g} %"
+        )
+
+
 def builtin_names() -> list[str]:
     """Names of the parameter sets shipped with muscle_jax."""
     folder = resources.files("muscle_jax") / "parameter_sets"
@@ -191,6 +249,7 @@ def _check(name: str, value: Any, where: str) -> float:
         raise ParameterError(f"{where}: key {name!r} must be >= 0, got {value}")
     if name in FRACTION and not 0.0 <= value <= 1.0:
         raise ParameterError(f"{where}: key {name!r} is a fraction and must lie in [0, 1]")
+    _out_of_range(name, value, where)
     return value
 
 
@@ -212,6 +271,7 @@ def params_from_values(model: Model, values: dict[str, Any], where: str = "param
         raise ParameterError(f"{where}: key 'fv_c_ec' (eccentric asymptote) must be > 1")
     if not 0.0 <= checked["Q_min"] < 1.0:
         raise ParameterError(f"{where}: key 'Q_min' must lie in [0, 1)")
+    _see_out_of_range(*(checked[k] for k in ("F_o", "see_s", "see_u", "l_osee")), where)
     muscle = Muscle(**{f: checked[f] for f in Muscle._fields})
     history = model.constants(**{f: checked[f] for f in model.constants._fields})
     return Params(muscle, history)
@@ -220,8 +280,9 @@ def params_from_values(model: Model, values: dict[str, Any], where: str = "param
 def check_params(model: Model, params: Any, where: str = "parameters") -> None:
     """Raise :class:`ParameterError` unless ``params`` is a valid parameter set of ``model``:
     the right structure, and every value (scalar or batch array) finite with the sign its name
-    requires. Traced values (inside ``jit``, ``grad`` or ``vmap``) cannot be inspected and are
-    let through; the public entry points call this before tracing."""
+    requires and inside its physical range (:data:`PHYSICAL_RANGES`). Traced values (inside
+    ``jit``, ``grad`` or ``vmap``) cannot be inspected and are let through; the public entry
+    points call this before tracing."""
     if not isinstance(params, Params) or not isinstance(params.muscle, Muscle):
         raise ParameterError(f"{where}: expected muscle_jax Params, got {type(params).__name__}")
     if not isinstance(params.history, model.constants):
@@ -251,6 +312,10 @@ def check_params(model: Model, params: Any, where: str = "parameters") -> None:
             raise ParameterError(f"{where}: 'fv_c_ec' (eccentric asymptote) must be > 1")
         if name == "Q_min" and np.any((a < 0) | (a >= 1)):
             raise ParameterError(f"{where}: 'Q_min' must lie in [0, 1)")
+        _out_of_range(name, a, where)
+    see = [values[k] for k in ("F_o", "see_s", "see_u", "l_osee")]
+    if not any(isinstance(x, jax.core.Tracer) for x in see):
+        _see_out_of_range(*see, where)
 
 
 def with_values(params: Params, values: dict[str, Any]) -> Params:
