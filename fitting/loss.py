@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -197,6 +197,16 @@ def batch_params(params: Params, batch: TrialBatch, values: Mapping[str, jnp.nda
     return Params(muscle, history)
 
 
+class SolveRecord(NamedTuple):
+    """The solver status of a batch's simulation, ``(trials, samples)`` (what
+    :func:`muscle_jax.solver_status` summarises): time (s), the largest force residual of each
+    sample's CE steps (N) and their worst status code, both zero on padding."""
+
+    time: jnp.ndarray
+    residual: jnp.ndarray
+    status: jnp.ndarray
+
+
 def predict(
     model: Model | str,
     params: Params,
@@ -205,14 +215,26 @@ def predict(
     *,
     dt=DEFAULT_DT,
     mesh: Mesh | None = None,
+    with_status: bool = False,
 ):
-    """Simulated total force of every trial of a batch, N, ``(trials, samples)``.
+    """Simulated total force of every trial of a batch, N, ``(trials, samples)``; with
+    ``with_status``, the force and its :class:`SolveRecord`
+    (``muscle_jax.solver_status(record, batch.ids)`` names the first trial whose solve failed).
 
     ``mesh``: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis; the trials are split across
     its devices (:func:`muscle_jax.sweep`).
     """
     p = batch_params(params, batch, values)
-    return sweep(model, p, batch.protocols, over="both", dt=dt, mesh=mesh).F
+    trace = sweep(model, p, batch.protocols, over="both", dt=dt, mesh=mesh)
+    if not with_status:
+        return trace.F
+    real = batch.mask > 0
+    record = SolveRecord(
+        time=batch.protocols.time,
+        residual=jnp.where(real, trace.residual, 0.0),
+        status=jnp.where(real, trace.status, 0).astype(trace.status.dtype),
+    )
+    return trace.F, record
 
 
 def residuals(model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None):

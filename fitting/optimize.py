@@ -38,9 +38,10 @@ from fitting.transforms import Transform, make_transform
 from fitting.uncertainty import Uncertainty, simulate_with_jacobian, uncertainty
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
-from muscle_jax.params import params_to_values, with_values
+from muscle_jax.params import check_params, params_to_values, with_values
 from muscle_jax.sharding import check_mesh
 from muscle_jax.simulate import DEFAULT_DT, resolve_model
+from muscle_jax.status import SolverStatus
 
 #: The optimisers :func:`fit` knows.
 OPTIMIZERS = ("lbfgs", "adam", "lm")
@@ -51,7 +52,10 @@ START_SPREAD = 0.3
 
 
 class FitResult(NamedTuple):
-    """What a fit returns (units: the constants' own; forces in N)."""
+    """What a fit returns (units: the constants' own; forces in N). ``solver`` is the solver
+    status of the final simulation with the fitted constants (:func:`muscle_jax.solver_status`;
+    the contraction named by trial id): where it did not converge, the loss and RMSE are those
+    of forces that are not a solution of the model."""
 
     model: str
     free: tuple[str, ...]
@@ -68,6 +72,7 @@ class FitResult(NamedTuple):
     start_losses: list[float]
     uncertainty: Uncertainty
     message: str
+    solver: SolverStatus
 
 
 def fit(
@@ -210,16 +215,21 @@ def evaluate(
     mesh: Mesh | None = None,
 ) -> FitResult:
     """The :class:`FitResult` of constants ``params`` on ``batches``: loss, RMSE per trial and in
-    all, and the Gauss-Newton uncertainty of the ``free`` constants, from one forward-mode pass
-    (``mesh``: split across its devices)."""
+    all, the Gauss-Newton uncertainty of the ``free`` constants and the solver status of the
+    simulation, from one forward-mode pass (``mesh``: split across its devices). Raises
+    :class:`~muscle_jax.errors.ParameterError` where a constant lies outside its physical range
+    (:data:`muscle_jax.params.PHYSICAL_RANGES`): the fit's transforms keep signs, not ranges."""
     free = tuple(free)
     check_free_overrides(batches, free)
+    check_params(resolve_model(model), params, "fitted constants")
     values = {n: params_to_values(params)[n] for n in free}
     t0 = time.perf_counter()
     n_samples = sum(b.n_samples for b in batches)
     theta = list(values.values())
     # One compiled pass: the forces, the residuals and their Jacobian together.
-    forces, res, J = simulate_with_jacobian(model, params, batches, free, theta, dt=dt, mesh=mesh)
+    forces, res, J, solver = simulate_with_jacobian(
+        model, params, batches, free, theta, dt=dt, mesh=mesh
+    )
     loss = float(res @ res) / float(sum(np.sum(b.weights) for b in batches))
     errors = errors_of(batches, forces)
     unc = uncertainty(free, theta, res, J, n_samples)
@@ -242,6 +252,7 @@ def evaluate(
         start_losses=list(start_losses),
         uncertainty=unc,
         message=message,
+        solver=solver,
     )
 
 

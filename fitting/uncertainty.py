@@ -25,6 +25,7 @@ import numpy as np
 
 from fitting.loss import anonymous, predict, residuals_of
 from muscle_jax.sharding import gather
+from muscle_jax.status import first_failure, solver_status
 
 MAX_CONDITION = 1e10
 MAX_CORRELATION = 0.99
@@ -49,35 +50,42 @@ class Uncertainty(NamedTuple):
 def gauss_newton(model, params, batches, names, values, *, dt) -> Uncertainty:
     """Standard errors, correlations and identifiability of ``names`` at ``values``."""
     names = tuple(names)
-    _, res, J = simulate_with_jacobian(model, params, batches, names, values, dt=dt)
+    _, res, J, _ = simulate_with_jacobian(model, params, batches, names, values, dt=dt)
     return uncertainty(names, values, res, J, sum(b.n_samples for b in batches))
 
 
 def simulate_with_jacobian(model, params, batches, names, values, *, dt, mesh=None):
     """The simulated force of each batch (N, ``(trials, samples)``), the residual vector ``r``
-    (:func:`fitting.loss.residuals`) and its Jacobian ``J = d r / d theta`` with respect to the
-    constants ``names`` at ``values``, from one compiled forward-mode pass (one tangent per
-    constant), compiled once per model, constants named, batch shapes, ``dt`` and ``mesh`` (which
-    splits every batch's trials across its devices, as for the loss)."""
+    (:func:`fitting.loss.residuals`), its Jacobian ``J = d r / d theta`` with respect to the
+    constants ``names`` at ``values``, and the solver status of the simulation (a
+    :class:`muscle_jax.status.SolverStatus` naming the first failing trial by id), from one
+    compiled forward-mode pass (one tangent per constant), compiled once per model, constants
+    named, batch shapes, ``dt`` and ``mesh`` (which splits every batch's trials across its
+    devices, as for the loss)."""
     theta = jnp.asarray(values, float)
-    forces, res, J = _simulate_with_jacobian(
+    forces, res, J, records = _simulate_with_jacobian(
         theta, params, anonymous(batches), model=model, names=tuple(names), dt=dt, mesh=mesh
     )
-    return forces, np.asarray(gather(res)), np.asarray(gather(J))
+    status = first_failure([solver_status(r, b.ids) for r, b in zip(records, batches, strict=True)])
+    return forces, np.asarray(gather(res)), np.asarray(gather(J)), status
 
 
 @partial(jax.jit, static_argnames=("model", "names", "dt", "mesh"))
 def _simulate_with_jacobian(theta, params, batches, *, model, names, dt, mesh):
     def outputs(th):
         values = dict(zip(names, th, strict=True))
-        forces = [predict(model, params, b, values, dt=dt, mesh=mesh) for b in batches]
-        return forces, residuals_of(batches, forces)
+        simulated = [
+            predict(model, params, b, values, dt=dt, mesh=mesh, with_status=True) for b in batches
+        ]
+        forces = [F for F, _ in simulated]
+        return (forces, residuals_of(batches, forces)), [record for _, record in simulated]
 
     def along(dtheta):
-        return jax.jvp(outputs, (theta,), (dtheta,))
+        return jax.jvp(outputs, (theta,), (dtheta,), has_aux=True)
 
-    (forces, res), (_, columns) = jax.vmap(along)(jnp.eye(len(names), dtype=theta.dtype))
-    return [F[0] for F in forces], res[0], columns.T
+    (forces, res), (_, columns), records = jax.vmap(along)(jnp.eye(len(names), dtype=theta.dtype))
+    first = partial(jax.tree_util.tree_map, lambda x: x[0])
+    return [F[0] for F in forces], res[0], columns.T, first(records)
 
 
 def uncertainty(names, values, res, J, n: int) -> Uncertainty:
