@@ -118,7 +118,7 @@ def solve_status(m: Muscle, residual, dl, dt):
     residual its solve ended with (N) and its CE length change ``dl`` (mm): unsolved where the
     residual exceeds :func:`status_tolerance`, clipped where moreover ``|dl|`` is at the bound
     ``V_BOUND l_oce dt`` (the balance holds at no speed up to the bound)."""
-    unsolved = residual > status_tolerance(m, residual)
+    unsolved = ~(residual <= status_tolerance(m, residual))  # NaN is not solved
     clipped = jnp.abs(dl) >= V_BOUND * m.l_oce * dt
     return jnp.where(unsolved, jnp.where(clipped, CLIPPED, UNSOLVED), SOLVED).astype(jnp.int8)
 
