@@ -219,7 +219,7 @@ def predict(
 ):
     """Simulated total force of every trial of a batch, N, ``(trials, samples)``; with
     ``with_status``, the force and its :class:`SolveRecord`
-    (``muscle_jax.solver_status(record, batch.ids)`` names the first trial whose solve failed).
+    (``muscle_jax.solver_status(record, labels)`` names the first trial whose solve failed).
 
     ``mesh``: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis; the trials are split across
     its devices (:func:`muscle_jax.sweep`).

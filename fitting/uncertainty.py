@@ -66,7 +66,8 @@ def simulate_with_jacobian(model, params, batches, names, values, *, dt, mesh=No
     forces, res, J, records = _simulate_with_jacobian(
         theta, params, anonymous(batches), model=model, names=tuple(names), dt=dt, mesh=mesh
     )
-    status = first_failure([solver_status(r, b.ids) for r, b in zip(records, batches, strict=True)])
+    labels = [[f"trial {i}" for i in b.ids] for b in batches]
+    status = first_failure([solver_status(r, ids) for r, ids in zip(records, labels, strict=True)])
     return forces, np.asarray(gather(res)), np.asarray(gather(J)), status
 
 

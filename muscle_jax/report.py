@@ -37,6 +37,7 @@ from muscle_jax.models import MODELS, Params
 from muscle_jax.params import DEFAULT_SETS, load_params
 from muscle_jax.protocols import Ramp, isometric_reference, paper_ramps, stack
 from muscle_jax.simulate import DEFAULT_DT, Trace
+from muscle_jax.status import solver_status
 from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep
 
 #: The models in the order the report shows them, their labels and line colours.
@@ -204,9 +205,10 @@ def run_ramps(
     model: str, params: Params, ramps: dict[str, Ramp], *, dt: float = DEFAULT_DT
 ) -> dict[str, RampRun]:
     """Simulate ``ramps`` (by name) and their isometric references in one compiled call
-    (:func:`muscle_jax.isokinetic_sweep`, recordings padded to the longest)."""
+    (:func:`muscle_jax.isokinetic_sweep`, padded to the longest); SolverError where unsolved."""
     names = list(ramps)
     result = isokinetic_sweep(model, params, [ramps[n] for n in names], dt=dt)
+    result.status.check()
     traces, references = jax.device_get((result.traces, result.references))
     return {
         name: RampRun(ramps[name], result.rows[i], _unbatch(traces, i), _unbatch(references, i))
@@ -261,10 +263,6 @@ def isokinetic_trials(dataset: Dataset) -> list[tuple[Trial, Ramp]]:
     return [(t, trial_ramp(t)) for t in trials]
 
 
-def _stack_params(params: Sequence[Params]) -> Params:
-    return jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *params)
-
-
 def run_trials(
     model: str,
     params: Params,
@@ -276,8 +274,8 @@ def run_trials(
     """Per trial id, the simulated force (N) of the trial's recorded protocol and of the isometric
     contraction at its final length, with the subject's element constants in ``params``.
 
-    Trials of one recording length run in one ``vmap``-ped call over protocols and parameters.
-    """
+    Trials of one recording length run in one ``vmap``-ped call over protocols and parameters;
+    :class:`~muscle_jax.errors.SolverError` where a simulation is not solved."""
     groups: dict[tuple[int, float], list[tuple[Trial, Ramp]]] = {}
     for trial, ramp in trials:
         key = (len(trial.protocol.time), trial.protocol.sample_dt)
@@ -287,7 +285,9 @@ def run_trials(
         protocols = [t.protocol for t, _ in group]
         protocols += [isometric_reference(r, t.protocol) for t, r in group]
         own = [params._replace(muscle=subject_muscle(dataset, t, params.muscle)) for t, _ in group]
-        traces = sweep(model, _stack_params(own + own), stack(protocols), over="both", dt=dt)
+        stacked = jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *(own + own))
+        traces = sweep(model, stacked, stack(protocols), over="both", dt=dt)
+        solver_status(traces, [f"{model} trial {t.id}" for t, _ in group] * 2).check()
         force = np.asarray(traces.F)
         for i, (trial, _) in enumerate(group):
             out[trial.id] = (force[i], force[len(group) + i])

@@ -26,8 +26,9 @@ class SolverStatus(NamedTuple):
     Attributes:
       converged: every CE step of every contraction solved its force balance.
       failed: how many contractions have a step that did not.
-      contraction: the first of those (lowest index in the batch's row-major order, or its label
-        when labels were given); None when converged.
+      contraction: the first of those: its index in the batch's row-major order, or its label
+        when labels were given (``"ramp -27 mm/s"``, ``"trial m1_ramp_-27"``); None when
+        converged.
       time: the time (s) of the first failing sample of that contraction; None when converged.
       residual: the largest ``|F_ce - F_see|`` (N) of that sample's steps; None when converged.
       clipped: whether that sample's steps include one clipped at the velocity bound.
@@ -50,8 +51,10 @@ class SolverStatus(NamedTuple):
             else "the CE-SEE force balance is not solved"
         )
         others = f" ({self.failed - 1} more contraction(s) fail)" if self.failed > 1 else ""
+        name = self.contraction
+        name = f"contraction {name}" if isinstance(name, int) else name
         return (
-            f"contraction {self.contraction}: {what} at t = {self.time:.6g} s (residual "
+            f"{name}: {what} at t = {self.time:.6g} s (residual "
             f"|F_ce - F_see| = {self.residual:.3g} N > {STATUS_TOLERANCE:g} F_o){others}; the "
             "forces are not a solution of the model: check the constants (see_s, F_o, ...) or "
             "use a smaller dt"
@@ -72,8 +75,9 @@ def solver_status(traces: Any, labels: Sequence[Any] | None = None) -> SolverSta
       traces: anything with per-sample ``time``, ``residual`` and ``status`` arrays of one shape
         ``(..., samples)``: a :class:`~muscle_jax.simulate.Trace` from :func:`muscle_jax.simulate`
         or :func:`muscle_jax.sweep`, or the record of :func:`fitting.loss.predict`.
-      labels: names of the contractions in row-major order of the batch axes (a velocity, a trial
-        id), used for :attr:`SolverStatus.contraction` instead of the index.
+      labels: names of the contractions in row-major order of the batch axes (``"ramp -27
+        mm/s"``, ``"trial m1_ramp_-27"``), used for :attr:`SolverStatus.contraction` instead of
+        the index.
     """
     status = gather(traces.status)
     rows = status.reshape(-1, status.shape[-1])

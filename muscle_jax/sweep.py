@@ -99,8 +99,8 @@ class SweepRow(NamedTuple):
 
 class IsokineticSweep(NamedTuple):
     """Rows, the ramp traces and their isometric references (batched :class:`Trace`), and the
-    solver status of them all (:func:`muscle_jax.solver_status`; a contraction is named by its
-    ramp's velocity, ``"-27 mm/s"``, or ``"-27 mm/s isometric reference"``)."""
+    solver status of them all (:func:`muscle_jax.solver_status`; a contraction is named
+    ``"ramp -27 mm/s"`` or ``"isometric reference of ramp -27 mm/s"``)."""
 
     rows: list[SweepRow]
     traces: Trace
@@ -144,8 +144,8 @@ def isokinetic_sweep(
                 force_isometric_after_N=float(force[n + i, off]),
             )
         )
-    labels = [f"{r.velocity:g} mm/s" for r in ramps]
-    status = solver_status(traces, labels + [f"{v} isometric reference" for v in labels])
+    labels = [f"ramp {r.velocity:g} mm/s" for r in ramps]
+    status = solver_status(traces, labels + [f"isometric reference of {v}" for v in labels])
     split = jax.tree_util.tree_map
     ramp_traces, reference_traces = split(lambda a: a[:n], traces), split(lambda a: a[n:], traces)
     return IsokineticSweep(rows, ramp_traces, reference_traces, status)

@@ -28,7 +28,7 @@ from muscle_jax.cli.options import (
     seed_arg,
     shown,
 )
-from muscle_jax.cli.output import claim_out, command_inputs, writing
+from muscle_jax.cli.output import claim_out, command_inputs, require_solved, writing
 from muscle_jax.cli.predict import dataset_traces
 from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_document
@@ -176,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
                 checkpoint=checkpoint,
                 **options,
             )
+    require_solved(result.solver)
     command = command_line(args)
     # The trials the RMSE is over (with --recipe, those its stages used).
     used = tuple(t for t in dataset.trials if t.id in result.per_trial_rmse_N)

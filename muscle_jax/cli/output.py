@@ -22,8 +22,10 @@ from typing import Any
 
 from muscle_jax.cli.options import UsageError
 from muscle_jax.datasets import Dataset
+from muscle_jax.errors import SolverError
 from muscle_jax.files import check_inputs_kept, output_lock
 from muscle_jax.params import parameter_files
+from muscle_jax.status import SolverStatus
 
 
 class WriteError(Exception):
@@ -53,6 +55,14 @@ def check_out(out: Path, names: Sequence[str], force: bool) -> None:
         raise UsageError(
             f"--out {out}: already holds {', '.join(present)}; use --force to overwrite"
         )
+
+
+def require_solved(status: SolverStatus) -> None:
+    """Refuse to write a result whose simulation did not solve its force balance: raise
+    :class:`~muscle_jax.errors.SolverError` (exit status 2, one line naming the contraction, the
+    time and the residual) unless ``status`` converged. Called before anything is written."""
+    if not status.converged:
+        raise SolverError(f"nothing written: {status.message()}")
 
 
 def write_outputs(out: Path, writers: dict[str, Callable[[Path], Any]]) -> list[Path]:

@@ -26,7 +26,7 @@ from muscle_jax.cli.options import (
     path_arg,
     shown,
 )
-from muscle_jax.cli.output import claim_out, command_inputs
+from muscle_jax.cli.output import claim_out, command_inputs, require_solved
 from muscle_jax.datasets import Dataset
 from muscle_jax.files import write_text_atomic
 from muscle_jax.models import Params
@@ -34,6 +34,7 @@ from muscle_jax.params import params_provenance
 from muscle_jax.plotting import plot_fit, save_figure
 from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
+from muscle_jax.status import first_failure, solver_status
 
 #: The files the command writes into its output folder.
 RESULT_FILES = ("predict.json", "predict.png")
@@ -70,15 +71,20 @@ def add_parser(commands) -> None:
 def dataset_traces(
     model: str, params: Params, data: Dataset, dt: float, device_mesh: Mesh | None = None
 ):
-    """Trial ids, and time (s), measured and simulated force (N) of each trial, by id."""
+    """Trial ids, and time (s), measured and simulated force (N) of each trial, by id; raises
+    :class:`~muscle_jax.errors.SolverError` where a trial's simulation is not solved."""
     time, measured, simulated = {}, {}, {}
+    statuses = []
     for b in make_batches(data, params):
-        force = gather(predict(model, params, b, {}, dt=dt, mesh=device_mesh))
+        force, record = predict(model, params, b, {}, dt=dt, mesh=device_mesh, with_status=True)
+        statuses.append(solver_status(record, [f"trial {i}" for i in b.ids]))
+        force = gather(force)
         for i, trial_id in enumerate(b.ids):
             n = int(b.mask[i].sum())
             time[trial_id] = b.protocols.time[i][:n]
             measured[trial_id] = b.force[i][:n]
             simulated[trial_id] = force[i][:n]
+    require_solved(first_failure(statuses))
     return [t.id for t in data.trials], time, measured, simulated
 
 

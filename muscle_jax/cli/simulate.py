@@ -17,7 +17,7 @@ from muscle_jax.cli.options import (
     setup,
     shown,
 )
-from muscle_jax.cli.output import claim_out, command_inputs
+from muscle_jax.cli.output import claim_out, command_inputs, require_solved
 from muscle_jax.io import write_trace_csv
 from muscle_jax.plotting import plot_trace, save_figure
 from muscle_jax.sweep import isokinetic_sweep
@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     check_request(args, ramps_budget([the_ramp], dt=args.dt, what="simulate"))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args))
     result = isokinetic_sweep(args.model, params, [the_ramp], dt=args.dt)
+    require_solved(result.status)
     trace = jax.tree_util.tree_map(lambda a: a[0], result.traces)
     (row,) = result.rows
     title = (

@@ -17,7 +17,7 @@ from muscle_jax.cli.options import (
     row_json,
     setup,
 )
-from muscle_jax.cli.output import claim_out, command_inputs
+from muscle_jax.cli.output import claim_out, command_inputs, require_solved
 from muscle_jax.io import write_sweep_csv
 from muscle_jax.plotting import plot_sweep, save_figure
 from muscle_jax.sweep import isokinetic_sweep
@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     result = isokinetic_sweep(
         args.model, params, ramps, dt=args.dt, mesh=mesh(args, 2 * len(ramps))
     )
+    require_solved(result.status)
     rows = result.rows
     csv_name, png_name = RESULT_FILES
     files = target.write(
