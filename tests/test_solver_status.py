@@ -182,7 +182,7 @@ def test_tested_ranges_lie_inside_the_physical_ranges():
         ("F_o", 1e6, "key 'F_o' = 1e+06 N is outside its physical range [0.001, 100000] N"),
         ("tau_rise", 20.0, "key 'tau_rise' = 20 s is outside its physical range [0.0001, 10] s"),
         ("see_u", 8.0, "key 'see_u' = 8 is outside its physical range [1, 4] ("),
-        ("see_s", 1e-3, "it stretches the SEE by 11"),
+        ("see_s", 1e-3, "it stretches the SEE by 348 % of l_osee at F_o, a tendon by 0.01 % to"),
     ],
 )
 def test_a_value_outside_its_physical_range_is_named(tmp_path, key, value, message):
