@@ -230,7 +230,7 @@ def predict(
         return trace.F
     real = batch.mask > 0
     record = SolveRecord(
-        time=batch.protocols.time,
+        time=jnp.asarray(batch.protocols.time),
         residual=jnp.where(real, trace.residual, 0.0),
         status=jnp.where(real, trace.status, 0).astype(trace.status.dtype),
     )

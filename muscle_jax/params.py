@@ -271,7 +271,7 @@ def params_from_values(model: Model, values: dict[str, Any], where: str = "param
         raise ParameterError(f"{where}: key 'fv_c_ec' (eccentric asymptote) must be > 1")
     if not 0.0 <= checked["Q_min"] < 1.0:
         raise ParameterError(f"{where}: key 'Q_min' must lie in [0, 1)")
-    _see_out_of_range(*(checked[k] for k in ("F_o", "see_s", "see_u", "l_osee")), where)
+    _see_out_of_range(checked["F_o"], checked["see_s"], checked["see_u"], checked["l_osee"], where)
     muscle = Muscle(**{f: checked[f] for f in Muscle._fields})
     history = model.constants(**{f: checked[f] for f in model.constants._fields})
     return Params(muscle, history)
@@ -313,9 +313,9 @@ def check_params(model: Model, params: Any, where: str = "parameters") -> None:
         if name == "Q_min" and np.any((a < 0) | (a >= 1)):
             raise ParameterError(f"{where}: 'Q_min' must lie in [0, 1)")
         _out_of_range(name, a, where)
-    see = [values[k] for k in ("F_o", "see_s", "see_u", "l_osee")]
-    if not any(isinstance(x, jax.core.Tracer) for x in see):
-        _see_out_of_range(*see, where)
+    F_o, see_s, see_u, l_osee = (values[k] for k in ("F_o", "see_s", "see_u", "l_osee"))
+    if not any(isinstance(x, jax.core.Tracer) for x in (F_o, see_s, see_u, l_osee)):
+        _see_out_of_range(F_o, see_s, see_u, l_osee, where)
 
 
 def with_values(params: Params, values: dict[str, Any]) -> Params:
