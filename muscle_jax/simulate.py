@@ -230,7 +230,8 @@ def simulate(
 
     Raises :class:`~muscle_jax.errors.ParameterError` or
     :class:`~muscle_jax.errors.ProtocolError` for invalid inputs (checked where they are concrete,
-    before tracing).
+    before tracing). A force balance that the implicit step does not solve raises nothing: the
+    trace's ``residual`` and ``status`` say where (:func:`muscle_jax.solver_status`).
     """
     m = resolve_model(model)
     check_params(m, params)

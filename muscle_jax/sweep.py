@@ -54,6 +54,9 @@ def sweep(
         (:func:`muscle_jax.batch_mesh`): the batch is padded to a multiple of that axis's device
         count, split across the devices, and the padding dropped from the result
         (:mod:`muscle_jax.sharding`). Without one, the batch runs on the default device.
+
+    The batched trace carries each contraction's solver status (``residual``, ``status``):
+    ``muscle_jax.solver_status(traces)`` names the first whose force balance was not solved.
     """
     if over not in ("protocols", "params", "both"):
         raise ProtocolError(f"over must be 'protocols', 'params' or 'both', got {over!r}")
