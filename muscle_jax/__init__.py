@@ -20,6 +20,7 @@ from muscle_jax.datasets import (  # noqa: E402
     write_dataset,
 )
 from muscle_jax.errors import (  # noqa: E402
+    AnalysisError,
     DataImportError,
     DatasetError,
     MuscleJaxError,
@@ -51,6 +52,7 @@ from muscle_jax.sweep import SweepRow, isokinetic_sweep, sweep  # noqa: E402
 __all__ = [
     "DEFAULT_DT",
     "MODELS",
+    "AnalysisError",
     "DataImportError",
     "Dataset",
     "DatasetError",
