@@ -28,8 +28,8 @@ from muscle_jax.errors import ResourceError
 from muscle_jax.protocols import PAPER_RAMPS, SAMPLE_DT, Ramp
 from muscle_jax.simulate import REMAT_STEPS, Trace, substeps_per_sample
 
-#: Output fields of a :class:`~muscle_jax.simulate.Trace`: ten traces and the largest history
-#: state (ED's four Prony filters).
+#: Output fields of a :class:`~muscle_jax.simulate.Trace`: ten traces, the solver's residual and
+#: status, and the largest history state (ED's four Prony filters).
 TRACE_FIELDS = len(Trace._fields) - 1 + 4
 #: Bytes a float64 takes.
 FLOAT_BYTES = 8
@@ -136,7 +136,7 @@ def estimate(
     """The :class:`Budget` of ``contractions`` simulated together with ``samples`` protocol
     samples in all, at sample interval ``sample_dt`` and step ``dt`` (s).
 
-    ``fields``: the traces each sample keeps (a full :class:`~muscle_jax.simulate.Trace`: 14;
+    ``fields``: the traces each sample keeps (a full :class:`~muscle_jax.simulate.Trace`: 16;
     a fit's forces and its Jacobian's columns: 1 + free constants). ``gradient``: add the
     reverse-mode gradient's checkpointed chunks (module docstring). Raises
     :class:`~muscle_jax.errors.ProtocolError` for a ``dt`` that is not positive and finite or does

@@ -106,12 +106,12 @@ def test_requests_that_would_eat_the_machine_are_refused_before_allocating(ramps
 
 
 def test_memory_is_refused_where_steps_are_not():
-    """120,000 contractions at the sample interval: 42 million steps but 19 GB of traces."""
+    """120,000 contractions at the sample interval: 42 million steps but 22 GB of traces."""
     limits = budget.Limits(10**9, 4_000_000_000, "--max-steps N", "--max-memory GB")
     with pytest.raises(ResourceError) as info:
         budget.check_budget(budget.ramps_budget([mj.Ramp(-27.0)] * 60_000, dt=1e-3), limits)
     assert str(info.value) == (
-        "60,000 ramp(s) and their isometric references: about 18.9 GB of memory for 120,000 "
+        "60,000 ramp(s) and their isometric references: about 21.6 GB of memory for 120,000 "
         "contractions of 42,120,000 samples in all, over the limit of 4 GB; raise it with "
         "--max-memory GB"
     )

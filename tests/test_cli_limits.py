@@ -104,7 +104,7 @@ def no_protocols(monkeypatch):
         ),
         pytest.param(
             ["--after", "100", "--max-memory", "0.001"],
-            "simulate: about 0.0899 GB of memory for 2 contractions of 200,602 samples in all, "
+            "simulate: about 0.103 GB of memory for 2 contractions of 200,602 samples in all, "
             "over the limit of 0.001 GB; raise it with --max-memory GB",
             id="memory",
         ),
