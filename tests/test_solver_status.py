@@ -17,6 +17,7 @@ continuation with a small ``fv_b_ec``) with the balance solved: the ED default s
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 
@@ -116,6 +117,12 @@ def test_sweep_names_the_failing_member_of_a_batch(default_params):
 def test_predict_and_a_fits_final_evaluation_carry_the_status(default_params):
     dataset = mj.load_dataset("data/rat_gm")
     dataset = mj.select_trials(dataset, ["m1_ramp_-60", "m2_ramp_-60"])
+    # The subjects' own see_s taken out, so that it may be fitted (a free constant a subject sets
+    # is refused: tests/test_fit_reproduces.py).
+    subjects = {
+        k: {n: v for n, v in c.items() if n != "see_s"} for k, c in dataset.subjects.items()
+    }
+    dataset = dataclasses.replace(dataset, subjects=subjects)
     p = default_params["h"]
     (batch,) = make_batches(dataset, p)
     force, record = predict("h", p, batch, {}, with_status=True)
@@ -130,7 +137,7 @@ def test_predict_and_a_fits_final_evaluation_carry_the_status(default_params):
     # Padding never fails: the record is zero there.
     assert np.all(np.asarray(stiff.status)[np.asarray(batch.mask) == 0] == SOLVED)
     assert evaluate("h", p, [batch], ["see_s"]).solver.converged
-    # A free constant's value replaces the subjects' own in every trial.
+    # The free constant's value is simulated in every trial.
     stiff_fit = evaluate("h", with_values(p, {"see_s": STIFF_SEE_S}), [batch], ["see_s"])
     assert not stiff_fit.solver.converged
     assert stiff_fit.solver.contraction == f"trial {batch.ids[0]}"
