@@ -29,7 +29,7 @@ from jax import lax
 
 from muscle_jax.errors import ProtocolError
 from muscle_jax.models import MODELS, Model, Params
-from muscle_jax.models.base import observe, solve_status
+from muscle_jax.models.base import SOLVED, force_status, observe, solve_status
 from muscle_jax.params import check_params
 from muscle_jax.protocols import Protocol, check_protocol
 
@@ -57,8 +57,9 @@ class Trace(NamedTuple):
       residual: the largest ``|F_ce - F_see|`` of the CE steps since the previous sample (N; at
         the first sample, that of the initial state's solve).
       status: the worst solver status code of those steps (int8): 0 solved, 1 not solved, 2
-        clipped at the velocity bound (:data:`muscle_jax.models.base.SOLVED`, ``UNSOLVED``,
-        ``CLIPPED``; docs/numerics.md, "Solver status").
+        clipped at the velocity bound, or, where they solved, 3 for a CE (= SEE) force outside
+        ``[0, 2.5 F_o]`` (:data:`muscle_jax.models.base.SOLVED`, ``UNSOLVED``, ``CLIPPED``,
+        ``OUT_OF_BOUNDS``; docs/numerics.md, "Solver status").
     """
 
     time: jnp.ndarray
@@ -171,6 +172,10 @@ def _simulate(
     def solved(state):
         return state.residual, solve_status(params.muscle, state.residual, state.dl, dt)
 
+    def observed(state, l_now, worst, code):
+        outs = observe(model, params, state, l_now, dt)
+        return outs, worst, jnp.where(code == SOLVED, force_status(params.muscle, outs.F_see), code)
+
     def interval(state, xs):
         l_start, l_end, S = xs
 
@@ -184,7 +189,7 @@ def _simulate(
         zero = jnp.zeros_like(state.residual)
         carry = (state, zero, jnp.zeros(zero.shape, jnp.int8))
         (state, worst, code), _ = lax.scan(one_step, carry, fractions)
-        return state, (observe(model, params, state, l_end, dt), worst, code)
+        return state, observed(state, l_end, worst, code)
 
     state0 = model.init(params, l_m[0])
     xs = (l_m[:-1], l_m[1:], stim[:-1])
@@ -193,7 +198,7 @@ def _simulate(
         _, outs = _remat_scan(interval, state0, xs, chunk)
     else:
         _, outs = lax.scan(interval, state0, xs)
-    first = (observe(model, params, state0, l_m[0], dt), *solved(state0))
+    first = observed(state0, l_m[0], *solved(state0))
     (outs, residual, status) = jax.tree_util.tree_map(
         lambda a, b: jnp.concatenate([a[None], b]), first, outs
     )

@@ -16,7 +16,14 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from muscle_jax.errors import MuscleJaxError, SolverError
-from muscle_jax.models.base import CLIPPED, SOLVED, STATUS_TOLERANCE, V_BOUND
+from muscle_jax.models.base import (
+    CLIPPED,
+    MAX_CE_FORCE,
+    OUT_OF_BOUNDS,
+    SOLVED,
+    STATUS_TOLERANCE,
+    V_BOUND,
+)
 from muscle_jax.sharding import gather
 
 
@@ -32,6 +39,8 @@ class SolverStatus(NamedTuple):
       time: the time (s) of the first failing sample of that contraction; None when converged.
       residual: the largest ``|F_ce - F_see|`` (N) of that sample's steps; None when converged.
       clipped: whether that sample's steps include one clipped at the velocity bound.
+      out_of_bounds: whether that sample's steps solved but its CE (= SEE) force lies outside
+        ``[0, 2.5 F_o]``, a force no muscle's CE produces.
     """
 
     converged: bool
@@ -40,6 +49,7 @@ class SolverStatus(NamedTuple):
     time: float | None
     residual: float | None
     clipped: bool
+    out_of_bounds: bool = False
 
     def message(self) -> str:
         """One line that says where the first failure is (empty when converged)."""
@@ -53,6 +63,13 @@ class SolverStatus(NamedTuple):
         others = f" ({self.failed - 1} more contraction(s) fail)" if self.failed > 1 else ""
         name = self.contraction
         name = f"contraction {name}" if isinstance(name, int) else name
+        if self.out_of_bounds:
+            return (
+                f"{name}: the CE (= SEE) force leaves [0, {MAX_CE_FORCE:g} F_o] at t = "
+                f"{self.time:.6g} s with the force balance solved{others}; no muscle's CE "
+                "produces such a force: check the constants (F_o, the history amplitudes, "
+                "fv_b_ec, ...)"
+            )
         return (
             f"{name}: {what} at t = {self.time:.6g} s (residual "
             f"|F_ce - F_see| = {self.residual:.3g} N > {STATUS_TOLERANCE:g} F_o){others}; the "
@@ -97,6 +114,7 @@ def solver_status(traces: Any, labels: Sequence[Any] | None = None) -> SolverSta
         time=float(time[i, k]),
         residual=float(residual[i, k]),
         clipped=bool(rows[i, k] == CLIPPED),
+        out_of_bounds=bool(rows[i, k] == OUT_OF_BOUNDS),
     )
 
 

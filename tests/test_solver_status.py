@@ -10,9 +10,10 @@ Property test: across random parameter sets from the edges of ``TESTED_RANGES`` 
 random short protocols, every sample whose status says solved satisfies the force balance, as
 evaluated here with a separate NumPy implementation of Eqs 1, 3 and 4, and, where every constant
 lies in its tested range, carries an SEE force in ``[0, 2.5 F_o]``. Beyond those ranges the
-models' own forces may exceed that bound (ED's history term on a fast stretch, the eccentric
-continuation with a small ``fv_b_ec``) with the balance solved: the ED default set reached
-2.51 ``F_o`` on a 20 ms stretch at +69 mm/s.
+models' own forces may exceed that bound with the balance solved (ED's history term on a fast
+stretch, the eccentric continuation with a small ``fv_b_ec``: the ED default set reached 2.51
+``F_o`` on a 20 ms stretch at +69 mm/s); such a sample is flagged ``OUT_OF_BOUNDS``, so that no
+unflagged CE force leaves ``[0, 2.5 F_o]``.
 """
 
 from __future__ import annotations
@@ -33,7 +34,13 @@ from fitting.loss import make_batches, predict
 from fitting.optimize import evaluate
 from muscle_jax.cli import main
 from muscle_jax.elements import ACTIVE_FLOOR, ECCENTRIC_KNEE, Muscle, optimum_mtc_length
-from muscle_jax.models.base import CLIPPED, SOLVED, STATUS_TOLERANCE, UNSOLVED
+from muscle_jax.models.base import (
+    CLIPPED,
+    OUT_OF_BOUNDS,
+    SOLVED,
+    STATUS_TOLERANCE,
+    UNSOLVED,
+)
 from muscle_jax.params import (
     PHYSICAL_RANGES,
     SEE_STRAIN_AT_F_O,
@@ -341,7 +348,7 @@ def test_solved_means_the_force_balance_holds(model, data):
     params = jax.tree_util.tree_map(lambda *x: np.stack(x), *(p for p, _, _ in drawn))
     trace = _batched(model)(params, mj.stack([proto for _, proto, _ in drawn]))
     status = np.asarray(trace.status)
-    assert set(np.unique(status)) <= {SOLVED, UNSOLVED, CLIPPED}
+    assert set(np.unique(status)) <= {SOLVED, UNSOLVED, CLIPPED, OUT_OF_BOUNDS}
     for i, (p, _, tested) in enumerate(drawn):
         m = {**p.muscle._asdict(), **p.history._asdict()}
         one = jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], trace)
@@ -349,11 +356,34 @@ def test_solved_means_the_force_balance_holds(model, data):
         solved = status[i] == SOLVED
         tolerance = STATUS_TOLERANCE * m["F_o"]
         assert np.all(np.abs(r[solved]) <= tolerance), (m, np.max(np.abs(r[solved])))
-        F_see = np.asarray(one.F_see)[solved]
-        assert np.all(F_see >= 0), m
+        # No unflagged CE (= SEE) force outside [0, 2.5 F_o], whatever the constants; within
+        # their tested ranges, none at all.
+        F_see = np.asarray(one.F_see)
+        assert np.all((F_see[solved] >= 0) & (F_see[solved] <= 2.5 * m["F_o"])), m
+        flagged = status[i] == OUT_OF_BOUNDS
+        assert np.all((F_see[flagged] < 0) | (F_see[flagged] > 2.5 * m["F_o"])), m
         if tested:
-            assert np.all(F_see <= 2.5 * m["F_o"]), (m, np.max(F_see))
+            assert not np.any(flagged), (m, np.max(F_see))
         # Where the status is worst, the reported residual is that of the balance there.
         if not np.all(solved) and np.all(np.isfinite(r)):
             k = int(np.argmax(np.asarray(one.residual)))
             assert float(one.residual[k]) == pytest.approx(abs(r[k]), rel=1e-6, abs=tolerance)
+
+
+def test_a_solved_force_no_muscle_produces_is_flagged(default_params, tmp_path, capfd):
+    """ED's default constants on a +50 mm/s stretch (six times the paper's fastest) solve their
+    force balance but reach 3.4 F_o: flagged OUT_OF_BOUNDS, and the command writes nothing."""
+    p = default_params["ed"]
+    trace = mj.simulate("ed", p, mj.isokinetic(mj.Ramp(50.0)))
+    F_see = np.asarray(trace.F_see)
+    assert np.max(F_see) > 2.5 * p.muscle.F_o
+    flagged = np.asarray(trace.status) == OUT_OF_BOUNDS
+    np.testing.assert_array_equal(flagged, F_see > 2.5 * p.muscle.F_o)
+    status = mj.solver_status(trace)
+    assert status.out_of_bounds and not status.converged
+    assert "the CE (= SEE) force leaves [0, 2.5 F_o]" in status.message()
+    out = tmp_path / "o"
+    assert main(["simulate", "--model", "ed", "--velocity", "50", "--out", str(out)]) == 2
+    err = capfd.readouterr().err
+    assert "ramp 50 mm/s: the CE (= SEE) force leaves [0, 2.5 F_o] at t = " in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()

@@ -45,8 +45,13 @@ STATUS_TOLERANCE = 1e-4
 
 #: Solver status codes of a step, or of a sample (the worst of its steps): the force balance
 #: solved; not solved (the residual above :func:`status_tolerance` after the Newton iterations);
-#: the step clipped at the velocity bound :data:`V_BOUND` with the balance not holding.
-SOLVED, UNSOLVED, CLIPPED = 0, 1, 2
+#: the step clipped at the velocity bound :data:`V_BOUND` with the balance not holding; and, for a
+#: sample, a CE (= SEE) force outside ``[0, MAX_CE_FORCE F_o]`` (:func:`force_status`).
+SOLVED, UNSOLVED, CLIPPED, OUT_OF_BOUNDS = 0, 1, 2, 3
+#: Largest CE force a result may report, in ``F_o``: above the eccentric plateau of any muscle
+#: (1.5-1.8 ``F_o``) with the largest force enhancement after stretch added (tens of % ``F_o``).
+#: A larger force is no muscle's, solved or not: constants outside the model's domain.
+MAX_CE_FORCE = 2.5
 
 
 class Params(NamedTuple):
@@ -111,6 +116,14 @@ def status_tolerance(m: Muscle, like):
     :func:`force_tolerance` (the larger in float32, 1.2e-4 ``F_o``: every step the loop stopped
     on counts as solved)."""
     return jnp.maximum(STATUS_TOLERANCE * m.F_o, force_tolerance(m, like))
+
+
+def force_status(m: Muscle, F_see):
+    """:data:`OUT_OF_BOUNDS` where the CE (= SEE) force ``F_see`` (N) of a sample lies outside
+    ``[0, MAX_CE_FORCE F_o]`` (NaN included), else :data:`SOLVED` (int8). The passive PEE force,
+    in parallel, is not bounded: it may exceed it at extreme lengths."""
+    inside = (F_see >= 0) & (F_see <= MAX_CE_FORCE * m.F_o)
+    return jnp.where(inside, SOLVED, OUT_OF_BOUNDS).astype(jnp.int8)
 
 
 def solve_status(m: Muscle, residual, dl, dt):
