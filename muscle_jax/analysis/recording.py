@@ -73,34 +73,58 @@ def analyze_recording(
     twitch, none for a tetanus)."""
     kind = recording_kind(recording)
     try:
-        return _analyze(recording, kind, cycles, definition, convention, rising, relaxing)
+        return analyze_kind(
+            kind,
+            recording.time_s,
+            recording.length_mm,
+            recording.force_N,
+            recording.stim,
+            frequency_Hz=sine_frequency_Hz(recording) if kind == "workloop" else None,
+            cycles=cycles,
+            definition=definition,
+            convention=convention,
+            rising=rising,
+            relaxing=relaxing,
+        )
     except AnalysisError as error:
         raise AnalysisError(f"{recording.path}: {error}") from None
 
 
-def _analyze(
-    recording: DdfRecording,
+def analyze_kind(
     kind: str,
-    cycles: Iterable[int] | None,
-    definition: str,
-    convention: str,
-    rising: Sequence[float],
-    relaxing: Sequence[float] | None,
+    time_s,
+    length_mm,
+    force_N,
+    stim,
+    *,
+    frequency_Hz: float | None,
+    cycles: Iterable[int] | None = None,
+    definition: str = "lo",
+    convention: str = "closed",
+    rising: Sequence[float] = DEFAULT_RISING,
+    relaxing: Sequence[float] | None = None,
 ) -> RecordingAnalysis:
+    """Traces (s, mm, N, stimulation) analysed by their ``kind``: ``"workloop"`` by
+    :func:`~muscle_jax.analysis.workloop.analyze_workloop` at the length cycle's
+    ``frequency_Hz``, ``"twitch"`` and ``"tetanus"`` by
+    :func:`~muscle_jax.analysis.timing.isometric_timing` (``relaxing=None``: workloopR's default,
+    ``(90, 50)`` for a twitch, none for a tetanus); any other kind gets neither."""
     if kind == "workloop":
+        if frequency_Hz is None:
+            raise AnalysisError("a work loop needs the frequency of its length cycle (Hz)")
         loop = analyze_workloop(
-            recording.time_s,
-            recording.length_mm,
-            recording.force_N,
-            cycle_frequency_Hz=sine_frequency_Hz(recording),
+            time_s,
+            length_mm,
+            force_N,
+            cycle_frequency_Hz=frequency_Hz,
             cycles=cycles,
             definition=definition,
             convention=convention,
         )
         return RecordingAnalysis(kind, loop, None)
+    if kind not in ("twitch", "tetanus"):
+        return RecordingAnalysis(kind, None, None)
     if relaxing is None:
         relaxing = DEFAULT_RELAXING if kind == "twitch" else ()
-    timing = _isometric_timing(
-        recording.time_s, recording.force_N, recording.stim, rising=rising, relaxing=relaxing
-    )
+    timing = _isometric_timing(time_s, force_N, stim, rising=rising, relaxing=relaxing)
     return RecordingAnalysis(kind, None, timing)

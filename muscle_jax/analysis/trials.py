@@ -10,14 +10,9 @@ import math
 import numbers
 from collections.abc import Iterable
 
-from muscle_jax.analysis.recording import RecordingAnalysis
-from muscle_jax.analysis.timing import DEFAULT_RELAXING, DEFAULT_RISING, isometric_timing
-from muscle_jax.analysis.workloop import analyze_workloop
+from muscle_jax.analysis.recording import RecordingAnalysis, analyze_kind
 from muscle_jax.datasets import Trial
 from muscle_jax.errors import AnalysisError
-
-#: The kinds whose trials are timed (workloopR reports no relaxing points for a tetanus).
-TIMED = {"twitch": DEFAULT_RELAXING, "tetanus": ()}
 
 
 def analyze_trial(
@@ -35,6 +30,7 @@ def analyze_trial(
     kind = str(trial.info.get("kind"))
     p = trial.protocol
     try:
+        frequency = None
         if kind == "workloop":
             f = trial.info.get("frequency_Hz")
             if (
@@ -47,21 +43,17 @@ def analyze_trial(
                     f"its protocol's 'frequency_Hz' must be the length cycle's frequency, a "
                     f"number > 0 Hz, got {f!r}"
                 )
-            loop = analyze_workloop(
-                p.time,
-                p.l_m,
-                trial.force,
-                cycle_frequency_Hz=float(f),
-                cycles=cycles,
-                definition=definition,
-                convention=convention,
-            )
-            return RecordingAnalysis(kind, loop, None)
-        if kind in TIMED:
-            timing = isometric_timing(
-                p.time, trial.force, p.stimulation, rising=DEFAULT_RISING, relaxing=TIMED[kind]
-            )
-            return RecordingAnalysis(kind, None, timing)
+            frequency = float(f)
+        return analyze_kind(
+            kind,
+            p.time,
+            p.l_m,
+            trial.force,
+            p.stimulation,
+            frequency_Hz=frequency,
+            cycles=cycles,
+            definition=definition,
+            convention=convention,
+        )
     except AnalysisError as error:
         raise AnalysisError(f"trial {trial.id!r} ({kind}): {error}") from None
-    return RecordingAnalysis(kind, None, None)
