@@ -5,9 +5,13 @@
 the update is the exact solution, ``q <- S + (q - S) exp(-dt / tau)``: unconditionally stable and
 exact for a gate.
 
-The experiments used a 100 Hz train of 0.5 ms supramaximal pulses. A pulse train is turned into the
-gate it stands for by :func:`gate_from_pulse_train` (stimulation is "on" while the last pulse lies
-less than one inter-pulse interval back), before the scan.
+Stimulation by pulses (the paper's 100 Hz train of 0.5 ms supramaximal pulses; a single pulse of a
+twitch; the trains of a tetanus or a work loop) reaches these dynamics as an excitation gate
+(:func:`excitation_gate`, before the scan): each pulse sample opens the gate for the excitation
+time ``T_e`` (:data:`EXCITATION_S`, 10 ms), so ``S = 1`` while a pulse lies less than ``T_e``
+back. One pulse gives a gate of ``T_e`` and a twitch, ``q`` peaking at ``1 - exp(-T_e /
+tau_rise)``; a train faster than ``1 / T_e`` (100 Hz) an unbroken gate and a fused tetanus; a
+slower one an unfused tetanus. ``docs/model.md`` (item 10) gives the reasons for this choice.
 """
 
 from __future__ import annotations
@@ -38,18 +42,26 @@ def activation_step(m: Muscle, q, S, dt):
     return S + (q - S) * decay
 
 
-def gate_from_pulse_train(pulses, sample_dt: float, rate_hz: float):
-    """The stimulation gate of a pulse train sampled every ``sample_dt`` seconds.
+#: Excitation time ``T_e`` of one pulse (s): the inter-pulse interval of the paper's 100 Hz trains,
+#: so that they give the unbroken gate of a fused tetanus.
+EXCITATION_S = 0.01
 
-    A sample is "on" (1.0) when a pulse (a sample above 0.5) lies within the last inter-pulse
-    interval ``1 / rate_hz``, this sample included. Works on NumPy arrays, before any simulation.
+
+def excitation_gate(pulses, sample_dt: float, excitation_s: float = EXCITATION_S):
+    """The excitation gate ``S`` of a pulse train sampled every ``sample_dt`` seconds.
+
+    With the window ``n = max(1, round(T_e / sample_dt))`` samples (``T_e`` = ``excitation_s``),
+    sample ``k`` is on (1.0) when one of the samples ``k - n + 1 .. k`` holds a pulse (a value
+    above 0.5): each pulse sample keeps the gate open for ``T_e`` from its own start. A pulse of
+    ``w`` samples opens it for ``w + n - 1``. Works on NumPy arrays, before any simulation.
     """
     pulses = np.asarray(pulses, dtype=float)
     if pulses.ndim != 1:
         raise ValueError("a pulse train must be one-dimensional")
-    window = max(1, round(1.0 / (rate_hz * sample_dt)))
+    if not (np.isfinite(excitation_s) and excitation_s > 0):
+        raise ValueError(f"the excitation time must be positive, got {excitation_s} s")
+    window = max(1, round(excitation_s / sample_dt))
     hits = np.concatenate([[0.0], np.cumsum(pulses > 0.5)])
-    n = len(pulses)
-    idx = np.arange(1, n + 1)
+    idx = np.arange(1, len(pulses) + 1)
     recent = hits[idx] - hits[np.maximum(idx - window, 0)]
     return (recent > 0).astype(float)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from muscle_jax.activation import gate_from_pulse_train
+from muscle_jax.activation import excitation_gate
 from muscle_jax.elements import Muscle, optimum_mtc_length
 from muscle_jax.errors import ProtocolError
 
@@ -147,7 +147,8 @@ def _grid(t_end: float, sample_dt: float) -> np.ndarray:
 
 def _stimulation(t, stim_on: float, stim_off: float, pulses: bool, sample_dt: float):
     """The stimulation trace: a 0/1 gate on ``[stim_on, stim_off)``, or its 100 Hz pulse train
-    turned back into the gate it stands for (:func:`muscle_jax.activation.gate_from_pulse_train`).
+    turned into its excitation gate (:func:`muscle_jax.activation.excitation_gate`, one
+    inter-pulse interval per pulse).
     """
     eps = 1e-9
     if not pulses:
@@ -159,7 +160,7 @@ def _stimulation(t, stim_on: float, stim_off: float, pulses: bool, sample_dt: fl
     period = 1.0 / PULSE_RATE_HZ
     phase = np.mod(t - stim_on + eps, period)
     train = ((t >= stim_on - eps) & (t < stim_off - period + eps) & (phase < PULSE_WIDTH)) * 1.0
-    return gate_from_pulse_train(train, sample_dt, PULSE_RATE_HZ)
+    return excitation_gate(train, sample_dt, period)
 
 
 def _check_window(stim_on: float, stim_off: float, t_end: float) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import muscle_jax as mj
-from muscle_jax.activation import gate_from_pulse_train
+from muscle_jax.activation import EXCITATION_S, excitation_gate
 from muscle_jax.elements import optimum_mtc_length
 from muscle_jax.protocols import PULSE_RATE_HZ
 
@@ -168,19 +168,42 @@ def test_pulse_train_needs_fine_sampling():
         mj.isokinetic(mj.Ramp(-27.0), pulses=True, sample_dt=1e-3)
 
 
-def test_gate_from_pulse_train_by_hand():
-    # 1 ms samples, 250 Hz: a 4-sample window; each pulse keeps the gate on for 4 samples.
+def test_excitation_gate_by_hand():
+    # 1 ms samples, 4 ms excitation: a 4-sample window; each pulse keeps the gate on for 4 samples.
     pulses = np.array([0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0.4, 0.6, 0])
-    gate = gate_from_pulse_train(pulses, 1e-3, 250.0)
+    gate = excitation_gate(pulses, 1e-3, 4e-3)
     expected = [0, 1, 1, 1, 1, 0, 1, 1, 1, 1, 0, 0, 0, 1, 1]
     np.testing.assert_array_equal(gate, np.array(expected, dtype=float))
     # Pulses at the window's spacing give an unbroken gate.
     train = np.zeros(20)
     train[2::4] = 1.0
-    gate = gate_from_pulse_train(train, 1e-3, 250.0)
+    gate = excitation_gate(train, 1e-3, 4e-3)
     np.testing.assert_array_equal(gate, np.r_[np.zeros(2), np.ones(18)])
+    # A pulse of three samples keeps it on for 3 + 4 - 1 samples.
+    gate = excitation_gate(np.r_[0.0, 1, 1, 1, np.zeros(8)], 1e-3, 4e-3)
+    np.testing.assert_array_equal(gate, np.r_[0.0, np.ones(6), np.zeros(5)])
     with pytest.raises(ValueError, match="one-dimensional"):
-        gate_from_pulse_train(np.zeros((2, 3)), 1e-3, 250.0)
+        excitation_gate(np.zeros((2, 3)), 1e-3, 4e-3)
+    with pytest.raises(ValueError, match="excitation time must be positive"):
+        excitation_gate(np.zeros(3), 1e-3, 0.0)
+
+
+def test_one_pulse_opens_the_gate_for_the_excitation_time():
+    """A twitch's single pulse at 0.1 ms sampling gives a gate of T_e = 10 ms exactly; a 300 Hz
+    train of four pulses one from its first pulse to T_e after its last."""
+    dt = 1e-4
+    single = np.zeros(400)
+    single[50:52] = 1.0
+    gate = excitation_gate(single, dt)
+    assert gate.sum() * dt == pytest.approx(EXCITATION_S + dt)
+    assert np.flatnonzero(gate)[0] == 50
+    train = np.zeros(800)
+    onsets = 50 + np.round(np.arange(4) / 300.0 / dt).astype(int)
+    train[onsets] = 1.0
+    gate = excitation_gate(train, dt)
+    on = np.flatnonzero(gate)
+    assert on[0] == onsets[0] and on[-1] == onsets[-1] + round(EXCITATION_S / dt) - 1
+    assert gate[on[0] : on[-1] + 1].all()
 
 
 # --- other builders ----------------------------------------------------------------------------
