@@ -41,7 +41,14 @@ import fitting
 import muscle_jax as mj
 from fitting.gradients import gradient_mode, value_and_grad
 from fitting.optimize import evaluate
-from muscle_jax.datasets import Dataset, Trial, load_dataset, select_trials, subject_muscle
+from muscle_jax.datasets import (
+    Dataset,
+    Trial,
+    load_dataset,
+    model_protocol,
+    select_trials,
+    subject_muscle,
+)
 from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_to_values
 from muscle_jax.sharding import MIN_CONTRACTIONS_PER_DEVICE, split_mesh
@@ -417,7 +424,7 @@ def _fit_trials(dataset: Dataset, start: mj.Params) -> list[baseline_fit.FitTria
             {**values, **subject_muscle(dataset, t, start.muscle)._asdict()},
             t.protocol.time,
             t.protocol.l_m,
-            t.protocol.stimulation,
+            model_protocol(t).stimulation,
             t.force,
         )
         for t in dataset.trials

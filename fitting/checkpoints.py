@@ -10,6 +10,8 @@ any component is refused with the components (and the constants or options) that
   the set's, as ``name[trial id]``;
 - ``data``: SHA-256 of the batches' trial ids and the bytes, dtype and shape of every array they
   hold (times, lengths, stimulation, forces, masks, weights, force scales) and the sample step;
+  the stimulation is the one the model is driven by, so a trial of recorded pulses converted
+  with another ``excitation_s`` gives another digest (:func:`muscle_jax.datasets.model_protocol`);
 - ``options``: optimiser, learning rate, step cap, number of starts, tolerances, patience,
   ``dt``, seed, the free names and their transforms (kinds, scales), and a digest of the start
   points;

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from muscle_jax.datasets import Dataset, subject_muscle
+from muscle_jax.datasets import Dataset, model_protocol, subject_muscle
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Model, Params
@@ -95,7 +95,9 @@ def make_batches(
     windows: Sequence[tuple[float, float, float]] | None = None,
     normalise: bool = False,
 ) -> list[TrialBatch]:
-    """Group a dataset's trials into padded, masked buckets.
+    """Group a dataset's trials into padded, masked buckets of the protocols the model is driven
+    by (:func:`muscle_jax.datasets.model_protocol`: a trial of recorded pulses gets their
+    excitation gate).
 
     Args:
       params: the parameter set whose element constants each trial's subject overrides.
@@ -124,7 +126,7 @@ def make_batches(
         dt_s = group[0].protocol.sample_dt
         time = group[0].protocol.time[0] + np.arange(n) * dt_s
         l_m = np.stack([_pad(t.protocol.l_m, n) for t in group])
-        stim = np.stack([_pad(t.protocol.stimulation, n) for t in group])
+        stim = np.stack([_pad(model_protocol(t).stimulation, n) for t in group])
         force = np.stack([_pad(t.force, n) for t in group])
         mask = np.stack([np.arange(n) < len(t.protocol.time) for t in group]).astype(float)
         tw = np.array([(trial_weights or {}).get(t.id, 1.0) for t in group])

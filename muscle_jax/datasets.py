@@ -8,6 +8,12 @@ with the unit in each column name; :func:`load_dataset` converts them to s, mm a
 every value, naming the file, row and column of the first problem in a
 :class:`~muscle_jax.errors.DatasetError`. :func:`write_dataset` writes a dataset into a
 temporary folder and renames it into place. The format is described in ``docs/datasets.md``.
+
+A trial's stimulation column is what was recorded: a gate by default, or, where its manifest
+``protocol`` says ``"stimulation": "pulses"``, the stimulation pulses (0 or 1 per sample, e.g. a
+``.ddf`` file's ``Stim`` channel). The model is driven by :func:`model_protocol`, which turns
+pulses into the excitation gate of :func:`muscle_jax.activation.excitation_gate` (each pulse
+opens it for ``T_e`` = the protocol's ``excitation_s``); the column itself stays as recorded.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from muscle_jax.activation import EXCITATION_S, excitation_gate
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import DatasetError, ProtocolError
 from muscle_jax.files import display_path, open_input, read_input_bytes
@@ -61,6 +68,14 @@ _STIMULATION = "stimulation"
 #: The columns :func:`write_dataset` writes, and their number formats.
 _HEADER = ("time_s", "l_m_mm", "stimulation", "force_N")
 _ROW_FORMAT = "%.10g,%.10g,%.6f,%.6f\n"
+
+#: The values of a manifest protocol's ``stimulation`` (what the trial's column holds), the
+#: first the default.
+STIMULATION_KINDS = ("gate", "pulses")
+#: Largest excitation time ``T_e`` a pulses trial may give (s): 1 s, far beyond the 10 ms of
+#: :data:`~muscle_jax.activation.EXCITATION_S` (a longer one is no longer one pulse's
+#: excitation).
+MAX_EXCITATION_S = 1.0
 
 _REQUIRED_KEYS = ("format", "muscle", "provenance", "synthetic", "subjects", "trials")
 _OPTIONAL_KEYS = ("temperature_C", "generator")
@@ -224,6 +239,7 @@ def _parse_trials(
             raise DatasetError(f"{at}: 'protocol' must be an object with a string 'kind'")
         if "role" in protocol:
             raise DatasetError(f"{at}: give 'role' on the trial, not inside 'protocol'")
+        excitation_time(protocol, at)
         role = entry.get("role")
         if role is not None and not isinstance(role, str):
             raise DatasetError(f"{at}: 'role' must be a string, got {role!r}")
@@ -260,6 +276,43 @@ def _read_manifest(root: Path) -> dict:
     if not isinstance(doc, dict):
         raise DatasetError(f"{where}: must be a JSON object")
     return doc
+
+
+def excitation_time(protocol: dict, where: str) -> float | None:
+    """The excitation time ``T_e`` (s) of a trial whose manifest ``protocol`` says
+    ``"stimulation": "pulses"`` (its ``excitation_s``, default
+    :data:`~muscle_jax.activation.EXCITATION_S`), or ``None`` for a trial whose column is a gate
+    (``"stimulation": "gate"``, or no ``stimulation`` key). Raises
+    :class:`~muscle_jax.errors.DatasetError` starting with ``where`` for another ``stimulation``,
+    an ``excitation_s`` of a gate trial, or one that is not a number of seconds in
+    ``(0, MAX_EXCITATION_S]``."""
+    kind = protocol.get("stimulation", STIMULATION_KINDS[0])
+    if kind not in STIMULATION_KINDS:
+        raise DatasetError(
+            f"{where}: 'protocol' 'stimulation' must be "
+            + " or ".join(repr(k) for k in STIMULATION_KINDS)
+            + f", got {kind!r}"
+        )
+    if kind != "pulses":
+        if "excitation_s" in protocol:
+            raise DatasetError(
+                f"{where}: 'protocol' 'excitation_s' is for a trial of \"stimulation\": "
+                '"pulses"; this one\'s column is a gate'
+            )
+        return None
+    value = protocol.get("excitation_s", EXCITATION_S)
+    if not (_is_number(value) and math.isfinite(value) and 0 < value <= MAX_EXCITATION_S):
+        raise DatasetError(
+            f"{where}: 'protocol' 'excitation_s' must be a number of seconds in "
+            f"(0, {MAX_EXCITATION_S:g}], got {value!r}"
+        )
+    return float(value)
+
+
+def _first_non_pulse(stimulation: np.ndarray) -> int | None:
+    """The index of the first sample of ``stimulation`` that is neither 0 nor 1, or ``None``."""
+    bad = np.flatnonzero((stimulation != 0) & (stimulation != 1))
+    return int(bad[0]) if bad.size else None
 
 
 # --- trial CSV ---------------------------------------------------------------------------------
@@ -374,9 +427,10 @@ def _uniform_step(time: np.ndarray) -> tuple[float, int | None]:
     return step, (int(bad[0]) + 1 if bad.size else None)
 
 
-def _read_trial(path: Path, scale: Scale) -> tuple[Protocol, np.ndarray]:
+def _read_trial(path: Path, scale: Scale, pulses: bool) -> tuple[Protocol, np.ndarray]:
     """A trial CSV as a validated :class:`Protocol` (s, mm) and its force (N), each column
-    plausible for a muscle of ``scale`` (:mod:`muscle_jax.plausibility`)."""
+    plausible for a muscle of ``scale`` (:mod:`muscle_jax.plausibility`); the stimulation 0 or 1
+    in every sample where the manifest says it holds ``pulses``."""
     where = display_path(path)
     data, rows, columns, factors = _read_rows(path)
     t, l_m, stim = data["time"], data["l_m"], data[_STIMULATION]
@@ -401,6 +455,14 @@ def _read_trial(path: Path, scale: Scale) -> tuple[Protocol, np.ndarray]:
     if outside.size:
         k = int(outside[0])
         raise fail(k, _STIMULATION, f"stimulation {stim[k]:g} is outside [0, 1]")
+    k_pulse = _first_non_pulse(stim) if pulses else None
+    if k_pulse is not None:
+        raise fail(
+            k_pulse,
+            _STIMULATION,
+            f"stimulation {stim[k_pulse]:g} is not a pulse sample (0 or 1), which the manifest's "
+            '"stimulation": "pulses" says the column holds',
+        )
     non_positive = np.flatnonzero(l_m <= 0)
     if non_positive.size:
         k = int(non_positive[0])
@@ -455,7 +517,7 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     trials, files = [], [root / MANIFEST]
     for tid, subject, csv_path, info in _parse_trials(doc["trials"], subjects, root, where):
         scale = muscle_scale(doc["muscle"], subjects.get(subject or ""), subject)
-        protocol, force = _read_trial(csv_path, scale)
+        protocol, force = _read_trial(csv_path, scale, excitation_time(info, where) is not None)
         trials.append(Trial(tid, subject, protocol, force, info))
         files.append(csv_path)
     return Dataset(
@@ -469,6 +531,32 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
         root=root,
         files=tuple(files),
     )
+
+
+def model_protocol(trial: Trial) -> Protocol:
+    """The protocol the model is driven by in ``trial``: its recorded one where the stimulation
+    column is a gate; for a trial of ``"stimulation": "pulses"``, the same time and length with
+    the stimulation replaced by the excitation gate
+    ``S = excitation_gate(column, sample_dt, T_e)`` (:func:`muscle_jax.activation.excitation_gate`:
+    ``S = 1`` while a pulse sample lies less than ``T_e`` = ``excitation_s`` back, so that one
+    pulse gives a twitch). Every simulation of a dataset trial goes through here; analyses of the
+    recording and :func:`write_dataset` keep the column as recorded.
+
+    Raises :class:`~muscle_jax.errors.DatasetError` naming the trial where its ``stimulation``
+    or ``excitation_s`` is not usable, or a pulse column holds other values than 0 and 1."""
+    where = f"trial {trial.id!r}"
+    excitation_s = excitation_time(trial.info, where)
+    if excitation_s is None:
+        return trial.protocol
+    column = np.asarray(trial.protocol.stimulation, dtype=float)
+    k = _first_non_pulse(column)
+    if k is not None:
+        raise DatasetError(
+            f"{where}: stimulation sample {k} is {column[k]:g}, not a pulse sample (0 or 1), "
+            'which "stimulation": "pulses" says the column holds'
+        )
+    gate = excitation_gate(column, trial.protocol.sample_dt, excitation_s)
+    return dataclasses.replace(trial.protocol, stimulation=gate)
 
 
 def subject_muscle(dataset: Dataset, trial: Trial, base: Muscle) -> Muscle:

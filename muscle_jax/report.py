@@ -31,7 +31,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
-from muscle_jax.datasets import Dataset, Trial, subject_muscle
+from muscle_jax.datasets import Dataset, Trial, model_protocol, subject_muscle
 from muscle_jax.errors import DatasetError
 from muscle_jax.models import MODELS, Params
 from muscle_jax.params import DEFAULT_SETS, load_params
@@ -282,8 +282,8 @@ def run_trials(
         groups.setdefault(key, []).append((trial, ramp))
     out = {}
     for group in groups.values():
-        protocols = [t.protocol for t, _ in group]
-        protocols += [isometric_reference(r, t.protocol) for t, r in group]
+        protocols = [model_protocol(t) for t, _ in group]
+        protocols += [isometric_reference(r, model_protocol(t)) for t, r in group]
         own = [params._replace(muscle=subject_muscle(dataset, t, params.muscle)) for t, _ in group]
         stacked = jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *(own + own))
         traces = sweep(model, stacked, stack(protocols), over="both", dt=dt)

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from muscle_jax.activation import EXCITATION_S
 from muscle_jax.cli import import_ddf
 from muscle_jax.cli.options import PROG, UsageError, path_arg
 from muscle_jax.cli.output import writing
@@ -48,6 +49,13 @@ def add_parser(commands) -> None:
         type=float,
         metavar="R",
         help=".ddf only: the lever's arm ratio, force x R, position / R (default 1)",
+    )
+    parser.add_argument(
+        "--excitation-ms",
+        type=float,
+        metavar="MS",
+        help=".ddf only: how long each recorded stimulation pulse excites the model, T_e "
+        f"(ms; default {EXCITATION_S * 1000:g}; docs/model.md item 10)",
     )
     parser.add_argument("--mapping", type=path_arg, metavar="MAP.json", help="mapping file")
     parser.add_argument("--muscle", metavar="NAME", help="what muscle")
@@ -108,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
         return import_ddf.run(args)
     if args.gear_ratio is not None:
         raise UsageError("--gear-ratio: only for a .ddf file or a folder of them")
+    if args.excitation_ms is not None:
+        raise UsageError("--excitation-ms: only for a .ddf file or a folder of them")
     out = args.out
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")

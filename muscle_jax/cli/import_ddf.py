@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
+from muscle_jax.activation import EXCITATION_S
 from muscle_jax.cli.options import UsageError
 from muscle_jax.cli.output import writing
-from muscle_jax.datasets import Dataset, write_dataset
+from muscle_jax.datasets import MAX_EXCITATION_S, Dataset, write_dataset
 from muscle_jax.files import check_inputs_kept, display_path, output_lock
 from muscle_jax.importers.ddf_dataset import SUFFIX, ddf_dataset, ddf_files
 
@@ -45,6 +47,7 @@ def summary(dataset: Dataset, out: Path) -> dict[str, Any]:
                 "samples": len(t.protocol.time),
                 "sample_dt_s": t.protocol.sample_dt,
                 "pulses": t.info["pulses"],
+                "excitation_s": t.info["excitation_s"],
                 "length_offset_mm": t.info["length_offset_mm"],
                 "length_offset_source": t.info["length_offset_source"],
             }
@@ -60,6 +63,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(
             f"{', '.join(given)}: not for a .ddf import (its channels, protocol and Stim channel "
             "give the trial); see docs/ddf.md"
+        )
+    excitation_ms = EXCITATION_S * 1000.0 if args.excitation_ms is None else args.excitation_ms
+    if not (math.isfinite(excitation_ms) and 0 < excitation_ms <= MAX_EXCITATION_S * 1000.0):
+        raise UsageError(
+            f"--excitation-ms: the excitation time of a pulse must be a number of ms in "
+            f"(0, {MAX_EXCITATION_S * 1000.0:g}], got {excitation_ms:g}"
         )
     out = args.out
     if out.exists() and not out.is_dir():
@@ -77,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         length_offset_mm=args.length_offset,
         provenance=args.provenance,
         temperature_C=args.temperature,
+        excitation_s=excitation_ms / 1000.0,
     )
     with writing():
         write_dataset(dataset, out, overwrite=args.force)
@@ -87,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
     for t in dataset.trials:
         print(
             f"  {t.id:>12}  {t.info['kind']:<8}  {len(t.protocol.time)} samples at "
-            f"{t.protocol.sample_dt:g} s, {t.info['pulses']} stimulation pulse(s), l_m = "
+            f"{t.protocol.sample_dt:g} s, {t.info['pulses']} stimulation pulse(s) (each "
+            f"exciting for {t.info['excitation_s'] * 1000.0:g} ms), l_m = "
             f"{t.info['length_offset_mm']:g} mm ({t.info['length_offset_source']}) + position"
         )
     print(f"wrote {out} (manifest.json, {len(dataset.trials)} trial CSV(s))")

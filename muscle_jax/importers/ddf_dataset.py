@@ -19,7 +19,10 @@ The trial's manifest ``protocol`` keeps what the file says about its protocol: `
 (``"workloop"``, ``"twitch"`` or ``"tetanus"`` by the first stimulus command, as workloopR reads
 it; ``"other"`` without one), the protocol array as read, the pulse onsets and widths of ``Stim``
 (s), and for a work loop its frequency, amplitude at the muscle, cycles, stimulation phase,
-pulses per cycle, pulse rate and width.
+pulses per cycle, pulse rate and width. It says ``"stimulation": "pulses"`` with the excitation
+time ``excitation_s`` (``T_e``, s; :data:`muscle_jax.activation.EXCITATION_S` unless given), so
+that the model is driven by the excitation gate of the pulses
+(:func:`muscle_jax.datasets.model_protocol`) while the column keeps the ``Stim`` channel.
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from muscle_jax.datasets import Dataset, Trial
+from muscle_jax.activation import EXCITATION_S
+from muscle_jax.datasets import MAX_EXCITATION_S, Dataset, Trial
 from muscle_jax.errors import DataImportError, ProtocolError
 from muscle_jax.files import display_path
 from muscle_jax.importers.ddf import LENGTH_UNITS_MM, DdfRecording, read_ddf
@@ -166,10 +170,15 @@ def trial_id(path: Path) -> str:
 
 
 def ddf_trial(
-    recording: DdfRecording, trial: str, muscle: str, length_offset_mm: float | None
+    recording: DdfRecording,
+    trial: str,
+    muscle: str,
+    length_offset_mm: float | None,
+    excitation_s: float = EXCITATION_S,
 ) -> Trial:
     """One recording as a :class:`~muscle_jax.datasets.Trial` (module docstring), its columns
-    checked against ``muscle``'s scale (:mod:`muscle_jax.plausibility`)."""
+    checked against ``muscle``'s scale (:mod:`muscle_jax.plausibility`), its pulses to open the
+    excitation for ``excitation_s`` (s) each."""
     where = display_path(recording.path)
     offset, source = length_offset(recording, muscle, length_offset_mm)
     l_m = offset + recording.length_mm
@@ -208,6 +217,8 @@ def ddf_trial(
             "force_channel": recording.force_channel,
             "length_offset_mm": offset,
             "length_offset_source": source,
+            "stimulation": "pulses",
+            "excitation_s": excitation_s,
         }
     )
     return Trial(trial, None, protocol, np.asarray(recording.force_N, dtype=float), info)
@@ -221,11 +232,23 @@ def ddf_dataset(
     length_offset_mm: float | None = None,
     provenance: str | None = None,
     temperature_C: float | None = None,
+    excitation_s: float = EXCITATION_S,
 ) -> Dataset:
     """The ``.ddf`` files ``paths`` as one dataset, one trial per file, ids from the file names
-    (:func:`trial_id`). Raises :class:`~muscle_jax.errors.DataImportError` with one line naming
-    the file for a file that does not read (:func:`~muscle_jax.importers.ddf.read_ddf`), whose
-    columns are implausible for ``muscle``, or whose id another file already gives."""
+    (:func:`trial_id`), each pulse of ``Stim`` opening the excitation for ``excitation_s``
+    (``T_e``, s; in ``(0, MAX_EXCITATION_S]``). Raises
+    :class:`~muscle_jax.errors.DataImportError` with one line naming the file for a file that
+    does not read (:func:`~muscle_jax.importers.ddf.read_ddf`), whose columns are implausible
+    for ``muscle``, or whose id another file already gives."""
+    if isinstance(excitation_s, bool) or not (
+        isinstance(excitation_s, int | float)
+        and math.isfinite(excitation_s)
+        and 0 < excitation_s <= MAX_EXCITATION_S
+    ):
+        raise DataImportError(
+            f"excitation_s must be a number of seconds in (0, {MAX_EXCITATION_S:g}], got "
+            f"{excitation_s!r}"
+        )
     muscle = UNKNOWN_MUSCLE if muscle is None else muscle
     trials: list[Trial] = []
     seen: dict[str, Path] = {}
@@ -239,7 +262,7 @@ def ddf_dataset(
             )
         seen[tid.lower()] = path
         recording = read_ddf(path, gear_ratio=gear_ratio)
-        trials.append(ddf_trial(recording, tid, muscle, length_offset_mm))
+        trials.append(ddf_trial(recording, tid, muscle, length_offset_mm, float(excitation_s)))
     if not trials:
         raise DataImportError("no .ddf file given")
     names: Sequence[str] = [p.name for p in files]
