@@ -34,6 +34,40 @@ def plot_workloop(loop: WorkLoop, *, title: str) -> Figure:
     return fig
 
 
+def plot_workloop_overlay(
+    measured: WorkLoop,
+    predicted: WorkLoop,
+    *,
+    title: str,
+    labels: tuple[str, str] = ("measured", "predicted"),
+) -> Figure:
+    """Two analyses of one work loop overlaid in the force-length plane: per selected cycle, the
+    ``measured`` loop as a solid line and the ``predicted`` one dashed in the same colour, each
+    labelled with its net work (mJ). The cycles are paired by index (both analyses were made on
+    the same length, so they have the same cycles)."""
+    fig = Figure(figsize=(6.0, 5.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for m, p in zip(measured.cycles, predicted.cycles, strict=True):
+        (line,) = ax.plot(
+            measured.length_mm[m.start : m.stop + 1],
+            measured.force_N[m.start : m.stop + 1],
+            label=f"cycle {m.index} {labels[0]}: W = {m.work_J * 1e3:.4g} mJ",
+        )
+        ax.plot(
+            predicted.length_mm[p.start : p.stop + 1],
+            predicted.force_N[p.start : p.stop + 1],
+            "--",
+            color=line.get_color(),
+            label=f"cycle {p.index} {labels[1]}: W = {p.work_J * 1e3:.4g} mJ",
+        )
+    ax.set_xlabel("length (mm)")
+    ax.set_ylabel("force (N)")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize="small", title=f"cycles {measured.definition!r}")
+    return fig
+
+
 def plot_timing(
     time_s: np.ndarray, force_N: np.ndarray, timing: IsometricTiming, *, title: str
 ) -> Figure:

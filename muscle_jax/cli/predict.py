@@ -1,9 +1,14 @@
 """``muscle-jax predict``: a dataset's force under given constants, without fitting
-(predict.json, predict.png)."""
+(predict.json, predict.png); for its work loops, twitches and tetani also the analysis of the
+measured and of the predicted force side by side (analysis.csv, analysis.json, and a loop plot
+``workloop-<trial>.png`` overlaying both loops of each work loop;
+:mod:`muscle_jax.analysis.predicted`)."""
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import json
 import sys
 from pathlib import Path
@@ -12,7 +17,18 @@ import numpy as np
 from jax.sharding import Mesh
 
 from fitting.loss import make_batches, predict
+from muscle_jax.analysis.plots import plot_workloop_overlay
+from muscle_jax.analysis.predicted import (
+    CSV_COLUMNS,
+    Comparison,
+    compare,
+    comparison_document,
+    comparison_rows,
+    measured_analyses,
+)
+from muscle_jax.analysis.workloop import CONVENTIONS, CYCLE_DEFINITIONS
 from muscle_jax.budget import dataset_budget
+from muscle_jax.cli.analyze import DEFAULT_CONVENTION, TABLE_CSV, TABLE_JSON, parse_cycles
 from muscle_jax.cli.options import (
     PROG,
     add_cores,
@@ -28,7 +44,8 @@ from muscle_jax.cli.options import (
 )
 from muscle_jax.cli.output import claim_out, command_inputs, require_solved
 from muscle_jax.datasets import Dataset
-from muscle_jax.files import write_text_atomic
+from muscle_jax.errors import AnalysisError
+from muscle_jax.files import display_path, write_text_atomic
 from muscle_jax.models import Params
 from muscle_jax.params import params_provenance
 from muscle_jax.plotting import plot_fit, save_figure
@@ -36,7 +53,8 @@ from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.status import first_failure, solver_status
 
-#: The files the command writes into its output folder.
+#: The files the command writes into its output folder for every dataset (for work loops,
+#: twitches and tetani also analysis.csv, analysis.json and a loop plot per work loop).
 RESULT_FILES = ("predict.json", "predict.png")
 
 
@@ -65,6 +83,25 @@ def add_parser(commands) -> None:
     )
     parser.add_argument("--force", action="store_true", help="overwrite earlier results")
     parser.add_argument("--json", action="store_true", help="print predict.json on stdout too")
+    parser.add_argument(
+        "--cycles",
+        metavar="K-M|K,L,...",
+        help=f"work-loop cycles of {TABLE_CSV}, 1-based in the whole recording, e.g. 4-6 "
+        "(default: all)",
+    )
+    parser.add_argument(
+        "--cycle-def",
+        choices=CYCLE_DEFINITIONS,
+        default="lo",
+        help="cycle definition: L0 to L0, peak to peak, trough to trough (default %(default)s)",
+    )
+    parser.add_argument(
+        "--convention",
+        choices=CONVENTIONS,
+        default=DEFAULT_CONVENTION,
+        help="which samples a cycle has, as for analyze: 'workloopr' or 'closed' (default "
+        "%(default)s)",
+    )
     add_cores(parser)
 
 
@@ -106,15 +143,80 @@ def time_step(args: argparse.Namespace) -> float:
     return args.dt
 
 
+def _analysis_options(args: argparse.Namespace) -> dict:
+    return {
+        "cycles": parse_cycles(args.cycles),
+        "definition": args.cycle_def,
+        "convention": args.convention,
+    }
+
+
+def _table_csv(comparisons: list[Comparison]) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for comparison in comparisons:
+        for row in comparison_rows(comparison):
+            writer.writerow([repr(v) if isinstance(v, float) else v for v in row])
+    return buffer.getvalue()
+
+
+def analysis_writers(
+    args: argparse.Namespace, data_dir: Path, comparisons: list[Comparison]
+) -> dict:
+    """The writers of analysis.csv, analysis.json and each work loop's overlaid loop plot."""
+    table = finite_tree(
+        {
+            "model": args.model,
+            "dataset": display_path(data_dir),
+            "cycle_def": args.cycle_def,
+            "convention": args.convention,
+            "cycles": _analysis_options(args)["cycles"],
+            "trials": [comparison_document(c) for c in comparisons],
+        }
+    )
+    writers: dict = {
+        TABLE_CSV: lambda path: write_text_atomic(path, _table_csv(comparisons)),
+        TABLE_JSON: lambda path: write_text_atomic(path, json.dumps(table, indent=2) + "\n"),
+    }
+    for c in comparisons:
+        if c.measured.workloop is None or c.predicted.workloop is None:
+            continue
+        title = f"{shown(c.trial.id)}: measured and {args.model.upper()} predicted"
+
+        def write(path, m=c.measured.workloop, p=c.predicted.workloop, title=title):
+            save_figure(plot_workloop_overlay(m, p, title=title), path)
+
+        writers[f"workloop-{c.trial.id}.png"] = write
+    return writers
+
+
 def run(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = data_and_params(args)
     dt = time_step(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
     what = f"predict of {len(dataset.trials)} trial(s)"
     check_request(args, dataset_budget(dataset, dt=dt, what=what))
-    target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
+    options = _analysis_options(args)
+    try:
+        analysed = measured_analyses(dataset.trials, **options)
+    except AnalysisError as error:
+        raise AnalysisError(f"{display_path(data_dir)}: {error}") from None
+    names = [*RESULT_FILES]
+    if analysed:
+        names += [TABLE_CSV, TABLE_JSON]
+        names += [f"workloop-{i}.png" for i, a in analysed.items() if a.workloop is not None]
+    target = claim_out(args, out, names, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
     ids, time, measured, simulated = dataset_traces(args.model, params, dataset, dt, device_mesh)
+    try:
+        comparisons = [
+            compare(t, analysed[t.id], simulated[t.id], **options)
+            for t in dataset.trials
+            if t.id in analysed
+        ]
+    except AnalysisError as error:
+        raise AnalysisError(f"{display_path(data_dir)}: {error}") from None
     per_trial = {i: float(np.sqrt(np.mean((simulated[i] - measured[i]) ** 2))) for i in ids}
     err = np.concatenate([simulated[i] - measured[i] for i in ids])
     rmse = float(np.sqrt(np.mean(err**2)))
@@ -132,14 +234,15 @@ def run(args: argparse.Namespace) -> int:
         }
     )
     title = f"{args.model.upper()} prediction of {shown(Path(data_dir).name)}: RMSE {rmse:.4f} N"
-    files = target.write(
-        {
-            "predict.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),
-            "predict.png": lambda path: save_figure(
-                plot_fit(ids, time, measured, simulated, title=title, label="predicted"), path
-            ),
-        },
-    )
+    writers = {
+        "predict.json": lambda path: write_text_atomic(path, json.dumps(doc, indent=2) + "\n"),
+        "predict.png": lambda path: save_figure(
+            plot_fit(ids, time, measured, simulated, title=title, label="predicted"), path
+        ),
+    }
+    if comparisons:
+        writers.update(analysis_writers(args, Path(data_dir), comparisons))
+    files = target.write(writers)
     if args.json:
         print(json.dumps(doc))
     else:
@@ -147,5 +250,22 @@ def run(args: argparse.Namespace) -> int:
         for i in ids:
             print(f"  {i:>12}  RMSE {per_trial[i]:.4f} N")
         print(f"  all          RMSE {rmse:.4f} N")
+        for c in comparisons:
+            for row in comparison_rows(c):
+                print("  " + _summary_line(row))
         print("wrote " + ", ".join(str(f) for f in files))
     return 0
+
+
+def _summary_line(row: list) -> str:
+    """One row of analysis.csv as the summary prints it."""
+    trial, kind, cycle, w_m, w_p, p_m, p_p, point, t_m, t_p, f_m, f_p = row
+    if cycle != "":
+        return (
+            f"{trial:>12}  cycle {cycle}: work {w_m:.6g} J measured, {w_p:.6g} J predicted; net "
+            f"power {p_m:.6g} W, {p_p:.6g} W"
+        )
+    return (
+        f"{trial:>12}  {kind} {point}: {t_m:.6g} s, {f_m:.6g} N measured; {t_p:.6g} s, "
+        f"{f_p:.6g} N predicted"
+    )
