@@ -18,6 +18,7 @@ import pytest
 
 import muscle_jax as mj
 from muscle_jax.activation import excitation_gate
+from muscle_jax.analysis.predicted import compare, measured_analyses
 from muscle_jax.analysis.timing import DEFAULT_RELAXING, DEFAULT_RISING, isometric_timing
 from muscle_jax.analysis.workloop import analyze_workloop
 from muscle_jax.cli import main
@@ -211,3 +212,14 @@ def test_bad_cycles_are_refused_before_simulating(capsys, tmp_path, dataset):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.count("\n") == 0 and "trial 'wl' (workloop)" in err, err
     assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_a_predicted_force_that_cannot_be_analysed_is_named(trials):
+    """A flat predicted force has no twitch to time: the refusal names the predicted force and
+    the trial (``compare`` directly, no simulation)."""
+    tw = trials["tw"]
+    (measured,) = measured_analyses([tw]).values()
+    with pytest.raises(mj.AnalysisError) as error:
+        compare(tw, measured, np.full(len(tw.force), 0.2))
+    assert str(error.value).startswith("the predicted force of trial 'tw' (twitch): the force ")
+    assert "\n" not in str(error.value)

@@ -97,8 +97,7 @@ def run(args: argparse.Namespace) -> int:
     for t in dataset.trials:
         print(
             f"  {t.id:>12}  {t.info['kind']:<8}  {len(t.protocol.time)} samples at "
-            f"{t.protocol.sample_dt:g} s, {t.info['pulses']} stimulation pulse(s) (each "
-            f"exciting for {t.info['excitation_s'] * 1000.0:g} ms), l_m = "
+            f"{t.protocol.sample_dt:g} s, {t.info['pulses']} stimulation pulse(s), l_m = "
             f"{t.info['length_offset_mm']:g} mm ({t.info['length_offset_source']}) + position"
         )
     print(f"wrote {out} (manifest.json, {len(dataset.trials)} trial CSV(s))")
