@@ -3,8 +3,10 @@
 :mod:`muscle_jax.analysis.timing` (twitch and tetanus timing),
 :mod:`muscle_jax.analysis.recording` (a ``.ddf`` recording analysed by its kind),
 :mod:`muscle_jax.analysis.trials` (a dataset's trial analysed by its kind; imported on its own, as
-it reads datasets) and :mod:`muscle_jax.analysis.plots` (loop plots in the force-length plane,
-timed force traces; imported on its own, so that the analyses need no matplotlib)."""
+it reads datasets), :mod:`muscle_jax.analysis.predicted` (a trial's measured and predicted force
+analysed side by side; imported on its own likewise) and :mod:`muscle_jax.analysis.plots` (loop
+plots in the force-length plane, timed force traces; imported on its own, so that the analyses
+need no matplotlib)."""
 
 from muscle_jax.analysis.recording import (
     RecordingAnalysis,

@@ -65,7 +65,9 @@ def add_parser(commands) -> None:
         help="a dataset's force under given constants, without fitting: predict.json, predict.png",
         description="Simulate every trial of a dataset with the given constants (e.g. the "
         "params.json of a fit on other trials) and compare with the measured force: RMSE per "
-        "trial (predict.json) and measured against predicted traces (predict.png).",
+        "trial (predict.json) and measured against predicted traces (predict.png). For work "
+        "loops, twitches and tetani also the analysis of both forces side by side, as analyze "
+        f"makes it ({TABLE_CSV}, {TABLE_JSON}, workloop-<trial>.png; docs/analysis.md).",
     )
     add_model_and_params(parser, "the constants")
     add_dataset_options(
