@@ -1,5 +1,5 @@
-"""``muscle-jax simulate``: one isokinetic ramp and its isometric reference (trace.csv,
-trace.png)."""
+"""``muscle-jax simulate``: one isokinetic ramp and its isometric reference, or one work loop,
+twitch or tetanus (:mod:`muscle_jax.cli.pulse`); trace.csv, trace.png."""
 
 from __future__ import annotations
 
@@ -18,6 +18,12 @@ from muscle_jax.cli.options import (
     shown,
 )
 from muscle_jax.cli.output import claim_out, command_inputs, require_solved
+from muscle_jax.cli.pulse import (
+    SIMULATE_PROTOCOLS,
+    add_pulse_options,
+    check_options,
+    simulate_pulses,
+)
 from muscle_jax.io import write_trace_csv
 from muscle_jax.plotting import plot_trace, save_figure
 from muscle_jax.sweep import isokinetic_sweep
@@ -30,9 +36,10 @@ def add_parser(commands) -> None:
     parser = commands.add_parser(
         "simulate",
         allow_abbrev=False,
-        help="one isokinetic ramp: trace.csv and trace.png",
-        description="Simulate one isokinetic ramp and its isometric reference; write the ramp's "
-        "trace (trace.csv, trace.png).",
+        help="one isokinetic ramp, work loop, twitch or tetanus: trace.csv and trace.png",
+        description="Simulate one isokinetic ramp and its isometric reference (write the ramp's "
+        "trace), or one work loop, twitch or tetanus (--protocol; docs/protocols.md): "
+        "trace.csv, trace.png.",
     )
     parser.add_argument(
         "--velocity",
@@ -42,10 +49,14 @@ def add_parser(commands) -> None:
         help="MTC ramp velocity (mm/s, shortening negative; default %(default)s)",
     )
     add_ramp_options(parser, "simulate")
+    add_pulse_options(parser, SIMULATE_PROTOCOLS)
 
 
 def run(args: argparse.Namespace) -> int:
     params, params_name, out = setup(args, "simulate")
+    if args.protocol != "ramp":
+        return simulate_pulses(args, params, params_name, out, RESULT_FILES)
+    check_options(args)
     the_ramp = ramp(args.velocity, args)
     check_request(args, ramps_budget([the_ramp], dt=args.dt, what="simulate"))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args))

@@ -1,5 +1,6 @@
 """``muscle-jax sweep``: isokinetic ramps at several velocities and their isometric references,
-as in the paper's Fig. 3 (sweep.csv, sweep.png)."""
+as in the paper's Fig. 3, or work loops over their phase, frequency or pulse count
+(:mod:`muscle_jax.cli.pulse`); sweep.csv, sweep.png."""
 
 from __future__ import annotations
 
@@ -18,6 +19,12 @@ from muscle_jax.cli.options import (
     setup,
 )
 from muscle_jax.cli.output import claim_out, command_inputs, require_solved
+from muscle_jax.cli.pulse import (
+    SWEEP_PROTOCOLS,
+    add_pulse_options,
+    check_options,
+    sweep_workloops,
+)
 from muscle_jax.io import write_sweep_csv
 from muscle_jax.plotting import plot_sweep, save_figure
 from muscle_jax.sweep import isokinetic_sweep
@@ -32,9 +39,11 @@ def add_parser(commands) -> None:
     parser = commands.add_parser(
         "sweep",
         allow_abbrev=False,
-        help="isokinetic ramps at several velocities: sweep.csv and sweep.png",
+        help="isokinetic ramps at several velocities, or work loops: sweep.csv and sweep.png",
         description="Simulate isokinetic ramps at several velocities and their isometric "
-        "references; write the forces as in the paper's Fig. 3 (sweep.csv, sweep.png).",
+        "references; write the forces as in the paper's Fig. 3 (sweep.csv, sweep.png). With "
+        "--protocol workloop, work loops over --over phase|frequency|pulses=V1,V2,... "
+        "(docs/protocols.md).",
     )
     parser.add_argument(
         "--velocities",
@@ -44,10 +53,14 @@ def add_parser(commands) -> None:
     )
     add_ramp_options(parser, "sweep")
     add_cores(parser)
+    add_pulse_options(parser, SWEEP_PROTOCOLS)
 
 
 def run(args: argparse.Namespace) -> int:
     params, params_name, out = setup(args, "sweep")
+    if args.protocol == "workloop":
+        return sweep_workloops(args, params, params_name, out, RESULT_FILES)
+    check_options(args)
     ramps = [ramp(v, args) for v in parse_velocities(args.velocities)]
     check_request(args, ramps_budget(ramps, dt=args.dt, what=f"sweep of {len(ramps):,} ramps"))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args))
