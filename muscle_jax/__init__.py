@@ -44,6 +44,15 @@ from muscle_jax.protocols import (  # noqa: E402
     stack,
     stretch_shortening,
 )
+from muscle_jax.pulse_protocols import (  # noqa: E402
+    PulseTrain,
+    WorkLoop,
+    WorkLoopSweep,
+    tetanus,
+    twitch,
+    work_loop,
+    workloop_sweep,
+)
 from muscle_jax.sharding import batch_mesh, use_cpu_cores  # noqa: E402
 from muscle_jax.simulate import DEFAULT_DT, Trace, simulate  # noqa: E402
 from muscle_jax.status import SolverStatus, solver_status  # noqa: E402
@@ -63,6 +72,7 @@ __all__ = [
     "Params",
     "Protocol",
     "ProtocolError",
+    "PulseTrain",
     "Ramp",
     "ResourceError",
     "SolverError",
@@ -70,6 +80,8 @@ __all__ = [
     "SweepRow",
     "Trace",
     "Trial",
+    "WorkLoop",
+    "WorkLoopSweep",
     "batch_mesh",
     "builtin_names",
     "enable_compilation_cache",
@@ -91,7 +103,11 @@ __all__ = [
     "stretch_shortening",
     "subject_muscle",
     "sweep",
+    "tetanus",
+    "twitch",
     "use_cpu_cores",
+    "work_loop",
+    "workloop_sweep",
     "write_dataset",
     "write_import",
 ]
