@@ -16,6 +16,7 @@ import argparse
 import dataclasses
 import json
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import numpy as np
@@ -25,13 +26,13 @@ from matplotlib.figure import Figure
 from muscle_jax import budget
 from muscle_jax.analysis.plots import plot_timing, plot_workloop
 from muscle_jax.analysis.timing import DEFAULT_RELAXING, isometric_timing
-from muscle_jax.cli.options import UsageError, check_request, finite, finite_tree, mesh, shown
+from muscle_jax.cli.options import UsageError, check_request, finite_tree, mesh, shown
 from muscle_jax.cli.output import claim_out, command_inputs, require_solved
 from muscle_jax.elements import optimum_mtc_length
 from muscle_jax.files import write_text_atomic
 from muscle_jax.io import FLOAT_FORMAT, write_trace_csv
 from muscle_jax.plotting import save_figure
-from muscle_jax.protocols import SAMPLE_DT, STIM_ON
+from muscle_jax.protocols import SAMPLE_DT, STIM_ON, Protocol
 from muscle_jax.pulse_protocols import (
     PULSE_WIDTH_MS,
     RELAXATION_S,
@@ -39,6 +40,7 @@ from muscle_jax.pulse_protocols import (
     WorkLoop,
     analyze_simulated,
     tetanus,
+    tetanus_pulses,
     twitch,
     work_loop,
     workloop_sweep,
@@ -209,52 +211,78 @@ def _check_budget(args, contractions: int, t_end: float, what: str) -> None:
     check_request(args, request)
 
 
-def simulate_pulses(args: argparse.Namespace, params, params_name: str, out, names) -> int:
-    """``simulate --protocol workloop|twitch|tetanus``."""
-    check_options(args)
-    muscle = params.muscle
+def _protocol_of(args: argparse.Namespace, muscle) -> tuple[Protocol, dict, WorkLoop | None]:
+    """The protocol of ``simulate --protocol workloop|twitch|tetanus``, its settings (for the
+    JSON document) and its work loop (None for a twitch or tetanus), after the budget check."""
     if args.protocol == "workloop":
         loop = loop_from(args)
         _check_budget(args, 1, loop.t_end, "simulate work loop")
         protocol = work_loop(loop, muscle=muscle)
-        settings = loop_json(loop, float(protocol.l_m[0]))
-    else:
-        width = PULSE_WIDTH_MS if args.pulse_width is None else args.pulse_width
-        length = float(optimum_mtc_length(muscle)) if args.length is None else args.length
-        settings = {"kind": args.protocol, "l_m_mm": length, "pulse_width_ms": width}
-        if args.protocol == "twitch":
-            _check_budget(args, 1, STIM_ON + RELAXATION_S, "simulate twitch")
-            protocol = twitch(length, pulse_width_ms=width, muscle=muscle)
-        else:
-            rate = TETANUS_RATE_HZ if args.pulse_rate is None else args.pulse_rate
-            duration = TETANUS_DURATION_S if args.train_duration is None else args.train_duration
-            settings |= {"pulse_rate_Hz": rate, "train_duration_s": duration}
-            protocol = tetanus(length, rate, duration, pulse_width_ms=width, muscle=muscle)
-            _check_budget(args, 1, float(protocol.time[-1]), "simulate tetanus")
+        return protocol, loop_json(loop, float(protocol.l_m[0])), loop
+    width = PULSE_WIDTH_MS if args.pulse_width is None else args.pulse_width
+    length = float(optimum_mtc_length(muscle)) if args.length is None else args.length
+    settings = {"kind": args.protocol, "l_m_mm": length, "pulse_width_ms": width}
+    if args.protocol == "twitch":
+        _check_budget(args, 1, STIM_ON + RELAXATION_S, "simulate twitch")
+        return twitch(length, pulse_width_ms=width, muscle=muscle), settings, None
+    rate = TETANUS_RATE_HZ if args.pulse_rate is None else args.pulse_rate
+    duration = TETANUS_DURATION_S if args.train_duration is None else args.train_duration
+    settings |= {"pulse_rate_Hz": rate, "train_duration_s": duration}
+    tetanus_pulses(rate, duration)
+    _check_budget(args, 1, STIM_ON + duration + RELAXATION_S, "simulate tetanus")
+    return tetanus(length, rate, duration, pulse_width_ms=width, muscle=muscle), settings, None
+
+
+def _loop_result(loop: WorkLoop, protocol: Protocol, trace, mean_mm: float, title: str):
+    """The loop plot, the cycles for JSON and the summary lines of a simulated work loop."""
+    analysis = analyze_simulated(loop, protocol, trace.F)
+    cycles = [
+        {"index": c.index, "work_J": c.work_J, "net_power_W": c.net_power_W}
+        for c in analysis.cycles
+    ]
+    lines = [
+        f"work loop: {loop.waveform}, {loop.frequency_Hz:g} Hz, {loop.amplitude_mm:g} mm zero to "
+        f"peak about {mean_mm:.4g} mm, {loop.cycles} cycles; {loop.pulses_per_cycle} pulse(s) "
+        f"of {loop.pulse_width_ms:g} ms at {loop.pulse_rate_Hz:g} Hz from phase {loop.phase:g}",
+        f"{'cycle':>5}  {'work (mJ)':>12}  {'net power (mW)':>15}",
+    ]
+    lines += [
+        f"{c.index:>5}  {c.work_J * 1e3:12.5f}  {c.net_power_W * 1e3:15.4f}"
+        for c in analysis.cycles
+    ]
+    return plot_workloop(analysis, title=title), {"cycles": cycles}, lines
+
+
+def _timing_result(kind: str, trace, length_mm: float, title: str):
+    """The timing plot, the timing for JSON and the summary lines of a twitch or tetanus (no
+    relaxing points for a tetanus, as workloopR)."""
+    relaxing = DEFAULT_RELAXING if kind == "twitch" else ()
+    timing = isometric_timing(trace.time, trace.F, trace.stimulation, relaxing=relaxing)
+    values = timing.as_dict()
+    lines = [f"{kind} at MTC length {length_mm:.4g} mm"]
+    lines += [
+        f"{key:<24} {value:10.4f} {'s' if key.endswith('_s') else 'N'}"
+        for key, value in values.items()
+    ]
+    figure = plot_timing(trace.time, trace.F, timing, title=title)
+    return figure, {"timing": values}, lines
+
+
+def simulate_pulses(args: argparse.Namespace, params, params_name: str, out, names) -> int:
+    """``simulate --protocol workloop|twitch|tetanus``: trace.csv and trace.png, the cycles'
+    work and net power or the timing on stdout (``--json``: one object)."""
+    check_options(args)
+    protocol, settings, loop = _protocol_of(args, params.muscle)
     target = claim_out(args, out, names, command_inputs(args))
-    trace = simulate(args.model, params, protocol, dt=args.dt)
-    trace = jax.tree_util.tree_map(np.asarray, trace)
+    trace = jax.tree_util.tree_map(np.asarray, simulate(args.model, params, protocol, dt=args.dt))
     require_solved(solver_status(trace, [args.protocol]))
-    force = trace.F
-    if args.protocol == "workloop":
-        analysis = analyze_simulated(loop, protocol, force)
-        what = (
-            f"{loop.waveform} work loop, {loop.frequency_Hz:g} Hz, {loop.amplitude_mm:g} mm, "
-            f"phase {loop.phase:g}"
-        )
-        figure = plot_workloop(analysis, title=_title(args, params_name, what))
-        result = {
-            "cycles": [
-                {"index": c.index, "work_J": finite(c.work_J), "net_power_W": finite(c.net_power_W)}
-                for c in analysis.cycles
-            ]
-        }
+    if loop is not None:
+        what = f"{loop.waveform} work loop, {loop.frequency_Hz:g} Hz, phase {loop.phase:g}"
+        title = _title(args, params_name, what)
+        figure, result, lines = _loop_result(loop, protocol, trace, settings["l_m_mean"], title)
     else:
-        relaxing = DEFAULT_RELAXING if args.protocol == "twitch" else ()
-        timing = isometric_timing(trace.time, force, trace.stimulation, relaxing=relaxing)
-        what = f"{args.protocol} at {settings['l_m_mm']:.4g} mm"
-        figure = plot_timing(trace.time, force, timing, title=_title(args, params_name, what))
-        result = {"timing": timing.as_dict()}
+        title = _title(args, params_name, f"{args.protocol} at {settings['l_m_mm']:.4g} mm")
+        figure, result, lines = _timing_result(args.protocol, trace, settings["l_m_mm"], title)
     csv_name, png_name = names
     files = target.write(
         {
@@ -268,24 +296,7 @@ def simulate_pulses(args: argparse.Namespace, params, params_name: str, out, nam
         print(json.dumps(finite_tree(doc)))
         return 0
     print(f"{args.model.upper()} model, parameters {params_name}, dt {args.dt:g} s")
-    if args.protocol == "workloop":
-        print(
-            f"work loop: {loop.waveform}, {loop.frequency_Hz:g} Hz, {loop.amplitude_mm:g} mm zero "
-            f"to peak about {settings['l_m_mean']:.4g} mm, {loop.cycles} cycles; "
-            f"{loop.pulses_per_cycle} pulse(s) of {loop.pulse_width_ms:g} ms at "
-            f"{loop.pulse_rate_Hz:g} Hz from phase {loop.phase:g}"
-        )
-        print(f"{'cycle':>5}  {'work (mJ)':>12}  {'net power (mW)':>15}")
-        for c in result["cycles"]:
-            work, power = (
-                float("nan") if v is None else v for v in (c["work_J"], c["net_power_W"])
-            )
-            print(f"{c['index']:>5}  {work * 1e3:12.5f}  {power * 1e3:15.4f}")
-    else:
-        print(f"{args.protocol} at MTC length {settings['l_m_mm']:.4g} mm")
-        for key, value in result["timing"].items():
-            unit = "s" if key.endswith("_s") else "N"
-            print(f"{key:<24} {value:10.4f} {unit}")
+    print("\n".join(lines))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
@@ -321,7 +332,8 @@ def sweep_workloops(args: argparse.Namespace, params, params_name: str, out, nam
     if given(args, flag):
         raise UsageError(f"{flag}: swept by --over {name}; give one or the other")
     base = loop_from(args)
-    loops = [dataclasses.replace(base, **{field: v}) for v in values]
+    changes: list[dict[str, Any]] = [{field: value} for value in values]
+    loops = [dataclasses.replace(base, **change) for change in changes]
     _check_budget(
         args,
         len(loops),
