@@ -47,7 +47,16 @@ from muscle_jax.stimulation import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-HL = ROOT.parent / "shared" / "data" / "external" / "herzog_leonard_2002"
+#: ``shared/data/external/herzog_leonard_2002`` beside the project (``../shared``) or a folder above
+#: it (a worktree of the project sits deeper than its main checkout).
+HL = next(
+    (
+        p / "shared" / "data" / "external" / "herzog_leonard_2002"
+        for p in ROOT.parents
+        if (p / "shared" / "data" / "external" / "herzog_leonard_2002").is_dir()
+    ),
+    ROOT.parent / "shared" / "data" / "external" / "herzog_leonard_2002",
+)
 MAPPINGS = ROOT / "data" / "herzog_leonard_2002"
 #: (export, mapping, trials, samples per trial)
 FILES = {
