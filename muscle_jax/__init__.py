@@ -30,7 +30,9 @@ from muscle_jax.errors import (  # noqa: E402
     ResourceError,
     SolverError,
 )
-from muscle_jax.importing import import_wide, load_mapping, write_import  # noqa: E402
+from muscle_jax.importers.mapping import load_mapping  # noqa: E402
+from muscle_jax.importers.wide import import_wide  # noqa: E402
+from muscle_jax.importers.write import write_import  # noqa: E402
 from muscle_jax.models import MODELS, Model, Params  # noqa: E402
 from muscle_jax.params import builtin_names, load_params, save_params  # noqa: E402
 from muscle_jax.protocols import (  # noqa: E402

@@ -20,7 +20,7 @@ class DatasetError(MuscleJaxError):
 
 class DataImportError(MuscleJaxError):
     """A lab export, or the mapping that says what its columns are, cannot be imported into a
-    dataset (``muscle_jax.importing``), or the stimulation cannot be inferred from its force; the
+    dataset (``muscle_jax.importers``), or the stimulation cannot be inferred from its force; the
     message names the file, and the row, column or key where relevant."""
 
 

@@ -4,7 +4,7 @@ it looks like.
 A column whose name gives the wrong unit (millimetres labelled metres, newtons labelled
 millinewtons, milliseconds labelled seconds) converts to values off by a factor of 1000 or
 1000000, and would load as a 45 m muscle or a 1000 s trial. The dataset loader
-(:mod:`muscle_jax.datasets`) and the importer (:mod:`muscle_jax.importing`) check every trial's
+(:mod:`muscle_jax.datasets`) and the importer (:mod:`muscle_jax.importers`) check every trial's
 time, MTC length and force against the scale of its muscle, and refuse a column that lies outside
 generous bands around it (a factor of 5 for length, 20 for force), naming the unit that would put
 it inside. The scale of a muscle (:func:`muscle_scale`) comes from its subject's element

@@ -1,5 +1,5 @@
 """Smoothing of imported length columns: a centred moving average over a window given in
-seconds (an import mapping's ``length_smoothing_s``, :mod:`muscle_jax.importing`)."""
+seconds (an import mapping's ``length_smoothing_s``, :mod:`muscle_jax.importers.wide`)."""
 
 from __future__ import annotations
 

@@ -26,7 +26,8 @@ from fitting.loss import BUCKET_RATIO, make_batches
 from muscle_jax import budget
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import ResourceError
-from muscle_jax.importing import import_wide, load_mapping
+from muscle_jax.importers.mapping import load_mapping
+from muscle_jax.importers.wide import import_wide
 from muscle_jax.protocols import isokinetic, stack
 from muscle_jax.simulate import substeps
 

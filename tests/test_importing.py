@@ -1,4 +1,4 @@
-"""The importer of wide lab exports (``muscle_jax.importing``), the stimulation inferred from force
+"""The importer of wide lab exports (``muscle_jax.importers``), the stimulation inferred from force
 (``muscle_jax.stimulation``) and ``muscle-jax import``.
 
 - The three Herzog & Leonard (2002) exports, read from ``../shared/data/external/`` (never
@@ -28,17 +28,17 @@ import muscle_jax as mj
 from fitting.loss import make_batches
 from muscle_jax.cli import main
 from muscle_jax.elements import optimum_mtc_length
-from muscle_jax.importing import (
-    OVERVIEW,
-    import_wide,
+from muscle_jax.importers.mapping import (
     load_mapping,
     mapping_document,
     parse_mapping,
-    read_wide_csv,
-    smooth_length,
     trial_option,
 )
+from muscle_jax.importers.wide import import_wide
+from muscle_jax.importers.wide_csv import read_wide_csv
+from muscle_jax.importers.write import OVERVIEW
 from muscle_jax.params import with_values
+from muscle_jax.smoothing import smooth_length
 from muscle_jax.stimulation import (
     StimulationTimes,
     combine,

@@ -22,7 +22,8 @@ import pytest
 
 import muscle_jax as mj
 from muscle_jax import files
-from muscle_jax.importing import import_wide, load_mapping
+from muscle_jax.importers.mapping import load_mapping, parse_mapping
+from muscle_jax.importers.wide import import_wide
 
 GOOD_CSV = "time_s,l_m_mm,stimulation,force_N\n0,46.5,0,0.2\n0.001,46.5,1,0.4\n0.002,46.4,1,0.9\n"
 #: Seconds a load may take before it counts as blocked.
@@ -136,7 +137,7 @@ def test_special_mapping_is_refused(tmp_path, kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_special_export_is_refused(tmp_path, kind):
     path = _special(tmp_path, kind, "e.csv")
-    mapping = mj.importing.parse_mapping(
+    mapping = parse_mapping(
         {
             "format": "muscle-jax-import/1",
             "muscle": "m",

@@ -24,7 +24,8 @@ from hypothesis import strategies as st
 
 import muscle_jax as mj
 from muscle_jax import plausibility
-from muscle_jax.importing import import_wide, parse_mapping
+from muscle_jax.importers.mapping import parse_mapping
+from muscle_jax.importers.wide import import_wide
 
 #: Rat GM of the built-in set: l_oce + l_osee and F_o.
 RAT_MTC_MM = 14.2 + 30.8

@@ -1,6 +1,7 @@
 """``muscle-jax import``: a wide lab export (one time column, then force/length columns per trial)
-as a dataset folder (manifest.json, one CSV per trial, overview.png; :mod:`muscle_jax.importing`),
-or ``.ddf`` recordings, a file or a folder of them (:mod:`muscle_jax.cli.import_ddf`).
+as a dataset folder (manifest.json, one CSV per trial, overview.png;
+:mod:`muscle_jax.importers.wide`), or ``.ddf`` recordings, a file or a folder of them
+(:mod:`muscle_jax.cli.import_ddf`).
 """
 
 from __future__ import annotations
@@ -17,15 +18,15 @@ from muscle_jax.cli.options import PROG, UsageError, path_arg
 from muscle_jax.cli.output import writing
 from muscle_jax.datasets import Dataset
 from muscle_jax.files import check_inputs_kept, output_lock
-from muscle_jax.importing import (
-    ImportReport,
-    import_wide,
+from muscle_jax.importers.mapping import (
     mapping_document,
     parse_mapping,
     read_mapping_document,
     trial_option,
-    write_import,
 )
+from muscle_jax.importers.report import ImportReport
+from muscle_jax.importers.wide import import_wide
+from muscle_jax.importers.write import write_import
 
 
 def add_parser(commands) -> None:
