@@ -25,7 +25,7 @@ PASSIVE_ROLE = "passive"
 #: The role whose trials the stimulation is inferred from (unless the mapping says otherwise).
 ISOMETRIC_ROLE = "isometric"
 #: Trial ids: letters, digits and ``_ + - .``, not starting with ``.`` (they become file names).
-_ID = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]*")
+ID = re.compile(r"[A-Za-z0-9_+\-][A-Za-z0-9_.+\-]*")
 
 _REQUIRED_KEYS = ("format", "muscle", "provenance", "length_offset_mm", "trials")
 _OPTIONAL_KEYS = (
@@ -222,7 +222,7 @@ def _parse_trial(i: int, entry: Any, subjects: Mapping[str, Any], where: str) ->
     tid = entry.get("id")
     if tid is None and not exclude:
         raise DataImportError(f"{at}: missing key 'id' (the trial's id in the dataset)")
-    if tid is not None and (not isinstance(tid, str) or not _ID.fullmatch(tid)):
+    if tid is not None and (not isinstance(tid, str) or not ID.fullmatch(tid)):
         raise DataImportError(
             f"{at}: 'id' must be letters, digits and _ + - . (not starting with '.'), got {tid!r}"
         )
@@ -259,9 +259,13 @@ def _parse_trial(i: int, entry: Any, subjects: Mapping[str, Any], where: str) ->
     )
 
 
-def parse_mapping(doc: Any, where: str = "mapping") -> ImportMapping:
+def parse_mapping(
+    doc: Any, where: str = "mapping", *, require_trials: bool = True
+) -> ImportMapping:
     """Check a mapping document (the parsed JSON of a mapping file) and return it as an
-    :class:`ImportMapping`. ``where`` starts every error message (a file name, say).
+    :class:`ImportMapping`. ``where`` starts every error message (a file name, say). Without
+    ``require_trials`` (a long-format or digitised import, whose trials are named by their files
+    or curves) ``trials`` may be missing or empty.
 
     Raises :class:`~muscle_jax.errors.DataImportError` for a wrong ``format``, missing or
     unknown keys, values of the wrong type, duplicate trial labels or ids, an unknown subject,
@@ -272,7 +276,10 @@ def parse_mapping(doc: Any, where: str = "mapping") -> ImportMapping:
     if doc.get("format") != FORMAT:
         got = repr(doc["format"]) if "format" in doc else "nothing"
         raise DataImportError(f"{where}: 'format' must be {FORMAT!r}, got {got}")
-    _check_keys(doc, _REQUIRED_KEYS, _REQUIRED_KEYS + _OPTIONAL_KEYS, where)
+    required = (
+        _REQUIRED_KEYS if require_trials else tuple(k for k in _REQUIRED_KEYS if k != "trials")
+    )
+    _check_keys(doc, required, _REQUIRED_KEYS + _OPTIONAL_KEYS, where)
     for key in ("muscle", "provenance"):
         if not isinstance(doc[key], str) or not doc[key].strip():
             raise DataImportError(f"{where}: {key!r} must be a non-empty string")
@@ -295,8 +302,8 @@ def parse_mapping(doc: Any, where: str = "mapping") -> ImportMapping:
                 f"{where}: 'length_smoothing_s' must be positive, got {smoothing}"
             )
     on, off, infer_from = _parse_stimulation(doc.get("stimulation"), where)
-    entries = doc["trials"]
-    if not isinstance(entries, list) or not entries:
+    entries = doc.get("trials", [])
+    if not isinstance(entries, list) or (require_trials and not entries):
         raise DataImportError(f"{where}: 'trials' must be a non-empty list of trial objects")
     trials = [_parse_trial(i, e, subjects, where) for i, e in enumerate(entries)]
     labels: dict[str, int] = {}

@@ -488,7 +488,7 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
         dataset_trials.append(Trial(tid, tm.subject, protocol, p.force, info))
     file_notes = [f"{m.level}: {m.text}" for m in report.messages if m.trial is None]
     provenance = (
-        f"{mapping.provenance.strip()} Imported with muscle_jax.importing from {path.name} "
+        f"{mapping.provenance.strip()} Imported with muscle_jax.importers.wide from {path.name} "
         f"(SHA-256 {table.sha256}) as {Path(mapping.source).name} describes it: MTC length = "
         f"{mapping.length_offset_mm:g} mm + the file's length column."
     )

@@ -29,11 +29,13 @@ GRID_TOLERANCE = 0.25
 #: Relative step tolerance of a uniformly sampled time column (as the dataset loader checks it).
 UNIFORM_RTOL = 1e-6
 
-_TIME_UNITS = {"s": 1.0, "ms": 1e-3}
-_LENGTH_UNITS = {"mm": 1.0, "m": 1e3}
-_FORCE_UNITS = {"N": 1.0, "mN": 1e-3}
-_HEADER_UNIT = re.compile(r"^(?P<name>[^()\[\]]*?)\s*[(\[]\s*(?P<unit>[^()\[\]]*?)\s*[)\]]$")
-_TIME_NAME = re.compile(r"^(?:time|t)$", re.IGNORECASE)
+#: Units a column name may give, and their factors to s, mm and N.
+TIME_UNITS = {"s": 1.0, "ms": 1e-3}
+LENGTH_UNITS = {"mm": 1.0, "m": 1e3}
+FORCE_UNITS = {"N": 1.0, "mN": 1e-3}
+#: A column name with its unit in brackets: ``Time (s)``, ``F43 [mN]``.
+HEADER_UNIT = re.compile(r"^(?P<name>[^()\[\]]*?)\s*[(\[]\s*(?P<unit>[^()\[\]]*?)\s*[)\]]$")
+TIME_NAME = re.compile(r"^(?:time|t)$", re.IGNORECASE)
 _FORCE_NAME = re.compile(r"^(?:force|f)[\s_]*(?P<label>[A-Za-z0-9]+)$", re.IGNORECASE)
 _LENGTH_NAME = re.compile(r"^(?:length|l)[\s_]*(?P<label>[A-Za-z0-9]+)$", re.IGNORECASE)
 
@@ -85,7 +87,7 @@ class WideTable:
 
 
 @dataclass(frozen=True)
-class _Column:
+class HeaderColumn:
     """A header cell: its index, name, what it gives (``time``, ``force``, ``length``), the
     trial label and the factor to s, N or mm."""
 
@@ -96,13 +98,13 @@ class _Column:
     factor: float
 
 
-def _classify(j: int, name: str, where: str) -> _Column:
+def _classify(j: int, name: str, where: str) -> HeaderColumn:
     """What header cell ``name`` (column ``j``, 0-based) gives, and its unit's factor."""
     expected = (
         "expected 'Time (s)' or 'Time (ms)', 'F<trial> (N)' or 'F<trial> (mN)', 'L<trial> (mm)' "
         "or 'L<trial> (m)'"
     )
-    match = _HEADER_UNIT.match(name)
+    match = HEADER_UNIT.match(name)
     if match is None:
         raise DataImportError(
             f"{where}: row 1, column {j + 1} {name!r}: no unit in the name ({expected}; or list "
@@ -110,9 +112,9 @@ def _classify(j: int, name: str, where: str) -> _Column:
         )
     base, unit = match["name"].strip(), match["unit"]
     for pattern, quantity, units in (
-        (_TIME_NAME, "time", _TIME_UNITS),
-        (_FORCE_NAME, "force", _FORCE_UNITS),
-        (_LENGTH_NAME, "length", _LENGTH_UNITS),
+        (TIME_NAME, "time", TIME_UNITS),
+        (_FORCE_NAME, "force", FORCE_UNITS),
+        (_LENGTH_NAME, "length", LENGTH_UNITS),
     ):
         m = pattern.match(base)
         if m is None:
@@ -123,21 +125,23 @@ def _classify(j: int, name: str, where: str) -> _Column:
                 f"(use {' or '.join(repr(u) for u in units)})"
             )
         label = m.groupdict().get("label") or ""
-        return _Column(j, name, quantity, label, units[unit])
+        return HeaderColumn(j, name, quantity, label, units[unit])
     raise DataImportError(
         f"{where}: row 1, column {j + 1} {name!r}: not a time, force or length column ({expected};"
         " or list it in the mapping's 'ignore_columns')"
     )
 
 
-def _header(cells: list[str], ignore: Iterable[str], where: str) -> tuple[list[_Column], list[int]]:
+def _header(
+    cells: list[str], ignore: Iterable[str], where: str
+) -> tuple[list[HeaderColumn], list[int]]:
     """The columns of the header row, checked: one time column, and a force and a length column
     per trial label. Returns them and the indices of the columns without a name (which must stay
     blank); columns named in ``ignore`` are left out."""
     ignore = set(ignore)
-    columns: list[_Column] = []
+    columns: list[HeaderColumn] = []
     unnamed: list[int] = []
-    seen: dict[tuple[str, str], _Column] = {}
+    seen: dict[tuple[str, str], HeaderColumn] = {}
     for j, raw in enumerate(cells):
         name = raw.strip()
         if not name:
@@ -175,7 +179,7 @@ def _header(cells: list[str], ignore: Iterable[str], where: str) -> tuple[list[_
     return columns, unnamed
 
 
-def _number(cell: str, where: str, row: int, col: _Column) -> float:
+def cell_number(cell: str, where: str, row: int, col: HeaderColumn) -> float:
     """A cell as a float (NaN for a blank or ``nan`` cell); other text and infinities refused."""
     text = cell.strip()
     if not text or text.lower() == "nan":
@@ -194,7 +198,7 @@ def _number(cell: str, where: str, row: int, col: _Column) -> float:
     return value * col.factor
 
 
-def _read_text(path: Path) -> tuple[str, str]:
+def read_text(path: Path) -> tuple[str, str]:
     """The file's text (UTF-8, a byte-order mark allowed) and its SHA-256."""
     where = display_path(path)
     raw = read_input_bytes(path, what="export", limit=MAX_CSV_BYTES, error=DataImportError)
@@ -205,7 +209,7 @@ def _read_text(path: Path) -> tuple[str, str]:
     return text, hashlib.sha256(raw).hexdigest()
 
 
-def _rows(text: str, where: str) -> Iterable[tuple[int, list[str]]]:
+def csv_rows(text: str, where: str) -> Iterable[tuple[int, list[str]]]:
     """``(spreadsheet row number, cells)`` of every CSV record."""
     row = 0
     try:
@@ -233,8 +237,8 @@ def read_wide_csv(
     path = Path(path)
     where = display_path(path)
     report = report if report is not None else ImportReport(path)
-    text, digest = _read_text(path)
-    columns: list[_Column] = []
+    text, digest = read_text(path)
+    columns: list[HeaderColumn] = []
     unnamed: list[int] = []
     width = 0
     values: dict[int, array.array] = {}
@@ -242,8 +246,8 @@ def read_wide_csv(
     untimed: list[int] = []
     untimed_columns: set[int] = set()
     blank_rows = 0
-    time_col: _Column | None = None
-    for row, cells in _rows(text, where):
+    time_col: HeaderColumn | None = None
+    for row, cells in csv_rows(text, where):
         blank = not any(c.strip() for c in cells)
         if not columns:
             if blank or row != 1:
@@ -270,7 +274,7 @@ def read_wide_csv(
             )
         assert time_col is not None
         stamp = cells[time_col.index] if time_col.index < len(cells) else ""
-        if math.isnan(_number(stamp, where, row, time_col)):
+        if math.isnan(cell_number(stamp, where, row, time_col)):
             untimed.append(row)
             untimed_columns.update(
                 c.index
@@ -280,7 +284,7 @@ def read_wide_csv(
             continue
         for col in columns:
             cell = cells[col.index] if col.index < len(cells) else ""
-            values[col.index].append(_number(cell, where, row, col))
+            values[col.index].append(cell_number(cell, where, row, col))
         rows.append(row)
     if not columns:
         raise DataImportError(f"{where}: empty file (no header row)")
@@ -303,12 +307,12 @@ def read_wide_csv(
         raise DataImportError(f"{where}: no rows with a time stamp")
     data = {j: np.frombuffer(a, dtype=float).copy() for j, a in values.items()}
     row_numbers = np.frombuffer(rows, dtype=np.int64).copy()
-    keep = _drop_repeats(data, row_numbers, time_col, path, report)
+    keep = drop_repeats(data, row_numbers, time_col, path, report)
     data = {j: a[keep] for j, a in data.items()}
     row_numbers = row_numbers[keep]
-    time, dt = _uniform_time(data[time_col.index], row_numbers, time_col, path, report)
+    time, dt = uniform_time(data[time_col.index], row_numbers, time_col, path, report)
     trials: dict[str, WideTrial] = {}
-    by_label: dict[str, dict[str, _Column]] = {}
+    by_label: dict[str, dict[str, HeaderColumn]] = {}
     for col in columns:
         if col.quantity != "time":
             by_label.setdefault(col.label.lower(), {})[col.quantity] = col
@@ -321,8 +325,8 @@ def read_wide_csv(
     return WideTable(path, time, row_numbers, time_col.name, trials, dt, digest, factors)
 
 
-def _drop_repeats(
-    data: dict[int, np.ndarray], rows: np.ndarray, time_col: _Column, path: Path, report
+def drop_repeats(
+    data: dict[int, np.ndarray], rows: np.ndarray, time_col: HeaderColumn, path: Path, report
 ) -> np.ndarray:
     """A mask keeping every sample but exact repeats of the row before; a repeated time stamp
     with different values, or time running backwards, raises."""
@@ -364,8 +368,8 @@ def _drop_repeats(
     return keep
 
 
-def _uniform_time(
-    t: np.ndarray, rows: np.ndarray, time_col: _Column, path: Path, report: ImportReport
+def uniform_time(
+    t: np.ndarray, rows: np.ndarray, time_col: HeaderColumn, path: Path, report: ImportReport
 ) -> tuple[np.ndarray, float]:
     """The time column on a uniform grid, and its sample interval (s).
 
