@@ -61,12 +61,13 @@ def resample(
         raise DataImportError(f"{where}: the resampling step must be a positive number, got {dt!r}")
     start = max(float(t[0]) for t, _ in curves.values())
     end = min(float(t[-1]) for t, _ in curves.values())
-    if not end - start >= dt:
+    # A span that is a whole number of steps up to rounding keeps its last sample.
+    n = math.floor((end - start) / dt * (1 + 1e-9)) + 1 if end > start else 0
+    if n < 2:
         raise DataImportError(
             f"{where}: the curves share {max(end - start, 0.0):.6g} s ({start:.6g} to {end:.6g} "
             f"s), less than the resampling step {dt:g} s"
         )
-    n = math.floor((end - start) / dt * (1 + 1e-12)) + 1
     grid = start + dt * np.arange(n)
     grid[-1] = min(grid[-1], end)
     return grid, {name: np.interp(grid, t, y) for name, (t, y) in curves.items()}

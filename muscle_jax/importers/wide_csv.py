@@ -36,8 +36,8 @@ FORCE_UNITS = {"N": 1.0, "mN": 1e-3}
 #: A column name with its unit in brackets: ``Time (s)``, ``F43 [mN]``.
 HEADER_UNIT = re.compile(r"^(?P<name>[^()\[\]]*?)\s*[(\[]\s*(?P<unit>[^()\[\]]*?)\s*[)\]]$")
 TIME_NAME = re.compile(r"^(?:time|t)$", re.IGNORECASE)
-_FORCE_NAME = re.compile(r"^(?:force|f)[\s_]*(?P<label>[A-Za-z0-9]+)$", re.IGNORECASE)
-_LENGTH_NAME = re.compile(r"^(?:length|l)[\s_]*(?P<label>[A-Za-z0-9]+)$", re.IGNORECASE)
+FORCE_NAME = re.compile(r"^(?:force|f)[\s_]*(?P<label>[A-Za-z0-9]+)$", re.IGNORECASE)
+LENGTH_NAME = re.compile(r"^(?:length|l)[\s_]*(?P<label>[A-Za-z0-9]+)$", re.IGNORECASE)
 
 
 @dataclass(frozen=True)
@@ -113,8 +113,8 @@ def _classify(j: int, name: str, where: str) -> HeaderColumn:
     base, unit = match["name"].strip(), match["unit"]
     for pattern, quantity, units in (
         (TIME_NAME, "time", TIME_UNITS),
-        (_FORCE_NAME, "force", FORCE_UNITS),
-        (_LENGTH_NAME, "length", LENGTH_UNITS),
+        (FORCE_NAME, "force", FORCE_UNITS),
+        (LENGTH_NAME, "length", LENGTH_UNITS),
     ):
         m = pattern.match(base)
         if m is None:
