@@ -5,7 +5,7 @@ describes them.
 Each :class:`Trace` is one trial on its own uniform time grid: force (N), the length change from
 the reference length (mm, as in a wide export) and, where the file has one, its stimulation. The
 trial's MTC length is ``length_offset_mm`` plus its length; its stimulation is, in this order, the
-file's stimulation column, the trial's own window in the mapping, the mapping's window, or the
+trial's own window in the mapping, the file's stimulation column, the mapping's window, or the
 window inferred from the trial's own force (:func:`muscle_jax.stimulation.infer_stimulation`);
 an unstimulated trial (role ``"passive"`` or ``"stimulated": false``) gets 0 throughout. A trial
 whose label the mapping does not list gets its label as id and no role.
@@ -22,7 +22,7 @@ import numpy as np
 
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import DataImportError, ProtocolError
-from muscle_jax.importers.mapping import ID, ImportMapping, TrialMapping
+from muscle_jax.importers.mapping import END_S, ID, ImportMapping, TrialMapping, recorded_off_s
 from muscle_jax.importers.report import ImportReport
 from muscle_jax.plausibility import Column, check_columns, muscle_scale
 from muscle_jax.protocols import make_protocol
@@ -102,9 +102,19 @@ def _stimulation(
     t = trace.time
     if not tm.is_stimulated:
         return np.zeros(len(t)), {"stimulation_source": "none: an unstimulated trial"}
-    if trace.stimulation is not None:
+    if tm.stim_on_s is not None and tm.stim_off_s is not None:
+        on, off = tm.stim_on_s, tm.stim_off_s
+        source = f"given for the trial in {Path(mapping.source).name}"
+        if trace.stimulation is not None:
+            report.add(
+                "note",
+                f"trial {tid}: the stimulation column of {trace.where} replaced by the window "
+                f"{Path(mapping.source).name} gives the trial",
+                tid,
+            )
+    elif trace.stimulation is not None:
         return trace.stimulation, {"stimulation_source": f"the stimulation column of {trace.where}"}
-    if mapping.stim_on_s is not None and mapping.stim_off_s is not None:
+    elif mapping.stim_on_s is not None and mapping.stim_off_s is not None:
         on, off = mapping.stim_on_s, mapping.stim_off_s
         source = f"given in {Path(mapping.source).name}"
     else:
@@ -127,9 +137,11 @@ def _stimulation(
             f"sample of {trace.where} ({t[0]:g} to {t[-1]:g} s) lies between them"
         )
     report.stimulation[tid] = (on, off)
+    if off == END_S:
+        source += " (to the end of the recording)"
     return stimulation_gate(t, on, off), {
         "stim_on_s": on,
-        "stim_off_s": off,
+        "stim_off_s": recorded_off_s(off, t),
         "stimulation_source": source,
     }
 

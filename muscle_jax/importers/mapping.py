@@ -46,8 +46,15 @@ _TRIAL_KEYS = (
     "note",
     "subject",
     "stimulated",
+    "stimulation",
 )
 _STIMULATION_KEYS = ("on_s", "off_s", "infer_from")
+#: ``"off_s": "end"``: stimulated to the end of the recording (through its last sample).
+END = "end"
+#: How :data:`END` is held in an :class:`ImportMapping` or :class:`TrialMapping` (s): the gate
+#: ``on_s <= t < off_s`` (:func:`muscle_jax.stimulation.stimulation_gate`) is then open to the
+#: last sample; the manifest records the end of the recording instead (:func:`recorded_off_s`).
+END_S = math.inf
 #: Keys of a trial's protocol object that the importer writes itself.
 _IMPORTER_KEYS = (
     "role",
@@ -78,6 +85,8 @@ class TrialMapping:
       note: free text, copied into the trial's notes.
       subject: a key of :attr:`ImportMapping.subjects`, or ``None``.
       stimulated: whether the trial was stimulated; ``None``: unless its role is ``"passive"``.
+      stim_on_s, stim_off_s: the trial's own stimulation window (s; :data:`END_S` for ``"end"``),
+        which replaces the mapping's, or ``None``.
     """
 
     label: str
@@ -89,6 +98,8 @@ class TrialMapping:
     note: str | None = None
     subject: str | None = None
     stimulated: bool | None = None
+    stim_on_s: float | None = None
+    stim_off_s: float | None = None
 
     @property
     def is_stimulated(self) -> bool:
@@ -160,7 +171,8 @@ def _number_key(obj: dict, key: str, where: str, unit: str) -> float:
 
 
 def _parse_stimulation(value: Any, where: str) -> tuple[float | None, float | None, tuple | None]:
-    """``stimulation``: ``{"on_s": .., "off_s": ..}`` or ``{"infer_from": [ids]}``."""
+    """``stimulation``: ``{"on_s": .., "off_s": ..}`` or ``{"infer_from": [ids]}``; ``off_s``
+    may be :data:`END` (returned as :data:`END_S`)."""
     if value is None:
         return None, None, None
     if not isinstance(value, dict):
@@ -179,7 +191,8 @@ def _parse_stimulation(value: Any, where: str) -> tuple[float | None, float | No
         return None, None, tuple(ids)
     if "on_s" not in value or "off_s" not in value:
         raise DataImportError(f"{at}: give both 'on_s' and 'off_s' (s)")
-    on, off = _number_key(value, "on_s", at, "s"), _number_key(value, "off_s", at, "s")
+    on = _number_key(value, "on_s", at, "s")
+    off = END_S if value["off_s"] == END else _number_key(value, "off_s", at, f"s, or {END!r}")
     if not off > on:
         raise DataImportError(f"{at}: 'off_s' ({off:g} s) must be after 'on_s' ({on:g} s)")
     return on, off, None
@@ -202,7 +215,9 @@ def _parse_subjects(value: Any, where: str) -> dict[str, dict[str, float]]:
     return subjects
 
 
-def _parse_trial(i: int, entry: Any, subjects: Mapping[str, Any], where: str) -> TrialMapping:
+def _parse_trial(
+    i: int, entry: Any, subjects: Mapping[str, Any], where: str, label_is_id: bool = False
+) -> TrialMapping:
     at = f"{where}: trial {i + 1}"
     if not isinstance(entry, dict):
         raise DataImportError(f"{at}: must be an object with at least 'trial' and 'id'")
@@ -220,6 +235,8 @@ def _parse_trial(i: int, entry: Any, subjects: Mapping[str, Any], where: str) ->
     if not isinstance(exclude, bool):
         raise DataImportError(f"{at}: 'exclude' must be true or false")
     tid = entry.get("id")
+    if tid is None and not exclude and label_is_id:
+        tid = label
     if tid is None and not exclude:
         raise DataImportError(f"{at}: missing key 'id' (the trial's id in the dataset)")
     if tid is not None and (not isinstance(tid, str) or not ID.fullmatch(tid)):
@@ -252,11 +269,23 @@ def _parse_trial(i: int, entry: Any, subjects: Mapping[str, Any], where: str) ->
             f"{at}: unknown subject {subject!r}; the mapping's subjects are {sorted(subjects)}"
         )
     stimulated = entry.get("stimulated")
+    on, off, infer_from = _parse_stimulation(entry.get("stimulation"), at)
+    if infer_from is not None:
+        raise DataImportError(
+            f'{at}: \'stimulation\': a trial\'s own window is {{"on_s": S, "off_s": S or '
+            f"{END!r}}}; 'infer_from' belongs to the mapping's 'stimulation'"
+        )
     if stimulated is not None and not isinstance(stimulated, bool):
         raise DataImportError(f"{at}: 'stimulated' must be true, false or null")
-    return TrialMapping(
-        label, tid, role, dict(protocol), length, exclude, note, subject, stimulated
+    tm = TrialMapping(
+        label, tid, role, dict(protocol), length, exclude, note, subject, stimulated, on, off
     )
+    if on is not None and not tm.is_stimulated:
+        raise DataImportError(
+            f"{at}: 'stimulation' given for an unstimulated trial (role {role!r}, 'stimulated' "
+            f"{stimulated!r})"
+        )
+    return tm
 
 
 def parse_mapping(
@@ -265,7 +294,7 @@ def parse_mapping(
     """Check a mapping document (the parsed JSON of a mapping file) and return it as an
     :class:`ImportMapping`. ``where`` starts every error message (a file name, say). Without
     ``require_trials`` (a long-format or digitised import, whose trials are named by their files
-    or curves) ``trials`` may be missing or empty.
+    or curves) ``trials`` may be missing or empty, and a trial's ``id`` defaults to its label.
 
     Raises :class:`~muscle_jax.errors.DataImportError` for a wrong ``format``, missing or
     unknown keys, values of the wrong type, duplicate trial labels or ids, an unknown subject,
@@ -305,7 +334,10 @@ def parse_mapping(
     entries = doc.get("trials", [])
     if not isinstance(entries, list) or (require_trials and not entries):
         raise DataImportError(f"{where}: 'trials' must be a non-empty list of trial objects")
-    trials = [_parse_trial(i, e, subjects, where) for i, e in enumerate(entries)]
+    trials = [
+        _parse_trial(i, e, subjects, where, label_is_id=not require_trials)
+        for i, e in enumerate(entries)
+    ]
     labels: dict[str, int] = {}
     ids: dict[str, int] = {}
     for i, t in enumerate(trials):
@@ -374,13 +406,16 @@ def load_mapping(path: str | os.PathLike) -> ImportMapping:
 
 #: Keys of a ``--trial`` option that belong to the trial; every other key goes into its protocol.
 _TRIAL_OPTION_KEYS = ("length_mm", "exclude", "note", "subject", "stimulated")
+#: Keys of a ``--trial`` option that give the trial's own stimulation window.
+_TRIAL_WINDOW_KEYS = ("on_s", "off_s")
 
 
 def trial_option(text: str) -> dict[str, Any]:
     """A mapping's trial object from the command line's ``LABEL:ID[:ROLE[:KEY=VALUE,...]]``.
 
     ``KEY=VALUE`` pairs set ``length_mm``, ``exclude``, ``note``, ``subject`` or ``stimulated``,
-    and any other key of the trial's ``protocol`` (``from_mm=0,to_mm=9,speed_mm_s=3``). A value
+    ``on_s`` and ``off_s`` the trial's own stimulation window (``off_s=end``: to the end of the
+    recording), and any other key the trial's ``protocol`` (``from_mm=0,to_mm=9``). A value
     that reads as JSON (a number, ``true``, ``false``, ``null``, a quoted string) is that value,
     else the text itself. An empty ID or ROLE is left out (``49::passive``, ``49:::exclude=true``).
     """
@@ -405,7 +440,10 @@ def trial_option(text: str) -> dict[str, Any]:
             value = json.loads(raw)
         except ValueError:
             value = raw.strip()
-        (entry if key in _TRIAL_OPTION_KEYS else protocol)[key] = value
+        if key in _TRIAL_WINDOW_KEYS:
+            entry.setdefault("stimulation", {})[key] = value
+        else:
+            (entry if key in _TRIAL_OPTION_KEYS else protocol)[key] = value
     if protocol:
         entry["protocol"] = protocol
     return entry
@@ -460,3 +498,11 @@ def mapping_document(
                 merged.append(entry)
         doc["trials"] = merged
     return doc
+
+
+def recorded_off_s(off_s: float, time: Any) -> float:
+    """The end of stimulation as a manifest records it (s): ``off_s``, or for :data:`END_S` the
+    end of the recording, one sample interval after its last sample (``time``, uniform)."""
+    if off_s != END_S:
+        return off_s
+    return float(time[-1] + (time[-1] - time[-2] if len(time) > 1 else 0.0))

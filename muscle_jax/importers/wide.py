@@ -30,7 +30,13 @@ import numpy as np
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import DataImportError, ProtocolError
 from muscle_jax.files import display_path
-from muscle_jax.importers.mapping import ISOMETRIC_ROLE, ImportMapping, TrialMapping
+from muscle_jax.importers.mapping import (
+    END_S,
+    ISOMETRIC_ROLE,
+    ImportMapping,
+    TrialMapping,
+    recorded_off_s,
+)
 from muscle_jax.importers.report import ImportReport, plural, ranges
 from muscle_jax.importers.wide_csv import WideTable, WideTrial, read_wide_csv
 from muscle_jax.plausibility import Column, Scale, check_columns, muscle_scale
@@ -167,8 +173,12 @@ def _infer(
             )
         report.stimulation_source = f"given in {Path(mapping.source).name}"
         return mapping.stim_on_s, mapping.stim_off_s, on
-    if not any(p.mapping.is_stimulated for p in prepared):
-        report.stimulation_source = "none: no trial is stimulated"
+    if not any(p.mapping.is_stimulated and p.mapping.stim_on_s is None for p in prepared):
+        report.stimulation_source = (
+            f"given per trial in {Path(mapping.source).name}"
+            if any(p.mapping.is_stimulated for p in prepared)
+            else "none: no trial is stimulated"
+        )
         return math.nan, math.nan, 0
     if mapping.infer_from is not None:
         chosen = [p for p in prepared if p.mapping.id in mapping.infer_from]
@@ -443,23 +453,31 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
                 f"{mapping.length_offset_mm:g} + {length[k]:g} mm) is not positive"
             )
         stimulated = tm.is_stimulated
-        stim = stimulation_gate(time, on_s, off_s) if stimulated else np.zeros(p.n)
+        own = tm.stim_on_s is not None and tm.stim_off_s is not None
+        trial_on, trial_off = (tm.stim_on_s, tm.stim_off_s) if own else (on_s, off_s)
+        stim = stimulation_gate(time, trial_on, trial_off) if stimulated else np.zeros(p.n)
         if stimulated:
-            report.stimulation[tid] = (on_s, off_s)
-            if off_s > time[-1]:
+            if own and not stim.any():
+                raise DataImportError(
+                    f"{mapping.source}: trial {tm.label}: 'stimulation' on at {trial_on:g} s, "
+                    f"off at {trial_off:g} s: no sample of the trial ({time[0]:g} to "
+                    f"{time[-1]:g} s) lies between them"
+                )
+            report.stimulation[tid] = (trial_on, trial_off)
+            if trial_off > time[-1] and trial_off != END_S:
                 report.add(
                     "warning",
                     f"trial {tid}: ends at {time[-1]:g} s, before the stimulation "
-                    + ("starts" if on_s > time[-1] else "ends"),
+                    + ("starts" if trial_on > time[-1] else "ends"),
                     tid,
                 )
         try:
             protocol = make_protocol(time, l_m, stim)
         except ProtocolError as exc:
             raise DataImportError(f"{where}: trial {tm.label}: {exc}") from None
-        trials.append((p, protocol, stimulated))
+        trials.append((p, protocol, stimulated, trial_on, trial_off, own))
     dataset_trials = []
-    for p, protocol, stimulated in trials:
+    for p, protocol, stimulated, trial_on, trial_off, own in trials:
         tm = p.mapping
         tid = str(tm.id)
         info: dict[str, Any] = {"kind": tm.protocol.get("kind", tm.role or "unknown")}
@@ -477,9 +495,15 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
             info["length_smoothing_samples"] = width
         info["stimulated"] = stimulated
         if stimulated:
-            info["stim_on_s"] = on_s
-            info["stim_off_s"] = off_s
-            info["stimulation_source"] = report.stimulation_source
+            info["stim_on_s"] = trial_on
+            info["stim_off_s"] = recorded_off_s(trial_off, protocol.time)
+            info["stimulation_source"] = (
+                f"given for the trial in {Path(mapping.source).name}"
+                if own
+                else report.stimulation_source
+            )
+            if trial_off == END_S:
+                info["stimulation_source"] += " (to the end of the recording)"
         else:
             info["stimulation_source"] = "none: an unstimulated trial"
         info["notes"] = ([tm.note] if tm.note else []) + report.for_trial(tid)
