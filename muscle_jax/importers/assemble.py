@@ -14,7 +14,7 @@ whose label the mapping does not list gets its label as id and no role.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,7 @@ from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import DataImportError, ProtocolError
 from muscle_jax.importers.mapping import END_S, ID, ImportMapping, TrialMapping, recorded_off_s
 from muscle_jax.importers.report import ImportReport
+from muscle_jax.importers.spikes import handle_spikes
 from muscle_jax.plausibility import Column, check_columns, muscle_scale
 from muscle_jax.protocols import make_protocol
 from muscle_jax.stimulation import infer_stimulation, stimulation_gate
@@ -152,9 +153,12 @@ def assemble(
     report: ImportReport,
     *,
     what: str,
+    remove_spikes: bool = False,
 ) -> Dataset:
     """The dataset of ``traces`` as ``mapping`` describes them (module docstring); ``what`` names
-    the import in the provenance (``"the long-format files a.csv, b.csv"``).
+    the import in the provenance (``"the long-format files a.csv, b.csv"``). Single-sample force
+    spikes are reported, and with ``remove_spikes`` replaced
+    (:func:`muscle_jax.importers.spikes.handle_spikes`).
 
     Raises :class:`~muscle_jax.errors.DataImportError` naming the file (and row or column) of
     the first trial that cannot be imported: a label the mapping names that no file has, two
@@ -192,7 +196,10 @@ def assemble(
                 f"(length_offset_mm {mapping.length_offset_mm:g} + {length[k]:g} mm) is not "
                 "positive"
             )
-        stim, stim_info = _stimulation(trace, tm, mapping, report)
+        force, spike_info = handle_spikes(
+            tid, trace.time, trace.force, report, remove=remove_spikes
+        )
+        stim, stim_info = _stimulation(replace(trace, force=force), tm, mapping, report)
         try:
             protocol = make_protocol(trace.time, l_m, stim)
         except ProtocolError as exc:
@@ -207,10 +214,11 @@ def assemble(
             info["resampling"] = trace.resampling
         info["stimulated"] = tm.is_stimulated
         info.update(stim_info)
+        info.update(spike_info)
         info["notes"] = ([tm.note] if tm.note else []) + report.for_trial(tid)
         if tm.role is not None:
             info["role"] = tm.role
-        trials.append(Trial(tid, tm.subject, protocol, trace.force, info))
+        trials.append(Trial(tid, tm.subject, protocol, force, info))
     provenance = (
         f"{mapping.provenance.strip()} Imported with muscle_jax.importers from {what} as "
         f"{Path(mapping.source).name} describes them: MTC length = "

@@ -285,10 +285,12 @@ def import_digitised(
     *,
     resample_dt: float | None = None,
     time_unit: str = "s",
+    remove_spikes: bool = False,
 ) -> tuple[Dataset, ImportReport]:
     """Import digitised curves from ``paths`` (files, or folders read for their ``*.csv``): one
     trial per label with a force and a length curve (module docstring), as the mapping describes
-    them. Returns the dataset and the report."""
+    them; ``remove_spikes`` replaces single-sample force spikes
+    (:mod:`muscle_jax.importers.spikes`). Returns the dataset and the report."""
     files = csv_files(paths)
     report = ImportReport(files[0].parent if len(files) > 1 else files[0])
     by_trial: dict[str, dict[str, Curve]] = {}
@@ -322,5 +324,7 @@ def import_digitised(
                 f"interpolation to {n} samples",
             )
     names = ", ".join(f.name for f in files)
-    dataset = assemble(traces, mapping, report, what=f"the digitised file(s) {names}")
+    dataset = assemble(
+        traces, mapping, report, what=f"the digitised file(s) {names}", remove_spikes=remove_spikes
+    )
     return dataset, report

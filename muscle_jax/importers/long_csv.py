@@ -241,13 +241,21 @@ def import_long(
     mapping: ImportMapping,
     *,
     resample_dt: float | None = None,
+    remove_spikes: bool = False,
 ) -> tuple[Dataset, ImportReport]:
     """Import long-format files (a trial per file; folders are read for their ``*.csv``) as the
-    mapping describes them (:func:`~muscle_jax.importers.assemble.assemble`). Returns the dataset
+    mapping describes them (:func:`~muscle_jax.importers.assemble.assemble`); ``remove_spikes``
+    replaces single-sample force spikes (:mod:`muscle_jax.importers.spikes`). Returns the dataset
     and the report of what was found and done."""
     files = csv_files(paths)
     report = ImportReport(files[0].parent if len(files) > 1 else files[0])
     traces = [read_long_csv(f, resample_dt=resample_dt, report=report) for f in files]
     names = ", ".join(f.name for f in files)
-    dataset = assemble(traces, mapping, report, what=f"the long-format file(s) {names}")
+    dataset = assemble(
+        traces,
+        mapping,
+        report,
+        what=f"the long-format file(s) {names}",
+        remove_spikes=remove_spikes,
+    )
     return dataset, report

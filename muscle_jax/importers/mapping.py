@@ -66,6 +66,9 @@ _IMPORTER_KEYS = (
     "stim_off_s",
     "stimulation_source",
     "notes",
+    "resampling",
+    "spikes_removed",
+    "spike_threshold_sd",
 )
 
 

@@ -38,6 +38,7 @@ from muscle_jax.importers.mapping import (
     recorded_off_s,
 )
 from muscle_jax.importers.report import ImportReport, plural, ranges
+from muscle_jax.importers.spikes import handle_spikes
 from muscle_jax.importers.wide_csv import WideTable, WideTrial, read_wide_csv
 from muscle_jax.plausibility import Column, Scale, check_columns, muscle_scale
 from muscle_jax.protocols import make_protocol
@@ -380,15 +381,19 @@ def _check_units(prepared: Sequence[_Prepared], mapping: ImportMapping, table: W
     )
 
 
-def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Dataset, ImportReport]:
+def import_wide(
+    path: str | os.PathLike, mapping: ImportMapping, *, remove_spikes: bool = False
+) -> tuple[Dataset, ImportReport]:
     """Import the wide export at ``path`` as the mapping describes it.
 
     Every trial of the file must be in the mapping (``exclude`` leaves one out), and every trial
     of the mapping in the file. Each trial's MTC length is ``length_offset_mm`` plus its length
     column (or its ``length_mm``); its stimulation is 1 from the onset to the end of stimulation
     (given in the mapping, or inferred from the force of the isometric trials) unless it is
-    passive; its protocol object records where each value came from and its notes. Returns the
-    dataset and the report of what was found and done.
+    passive; its protocol object records where each value came from and its notes. Single-sample
+    force spikes are reported, and with ``remove_spikes`` replaced
+    (:func:`muscle_jax.importers.spikes.handle_spikes`). Returns the dataset and the report of what
+    was found and done.
 
     Raises :class:`~muscle_jax.errors.DataImportError` naming the file, row and column, or the
     mapping key, of the first problem that cannot be handled.
@@ -422,6 +427,12 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
     if not prepared:
         raise DataImportError(f"{where}: every trial is excluded; nothing to import")
     _check_units(prepared, mapping, table)
+    spike_info = {}
+    for p in prepared:
+        tid = str(p.mapping.id)
+        p.force, spike_info[tid] = handle_spikes(
+            tid, table.time[: p.n], p.force, report, remove=remove_spikes
+        )
     on_s, off_s, on = _infer(prepared, mapping, table, report)
     if math.isfinite(on_s):
         _check_lengths(prepared, on, table, report)
@@ -506,6 +517,7 @@ def import_wide(path: str | os.PathLike, mapping: ImportMapping) -> tuple[Datase
                 info["stimulation_source"] += " (to the end of the recording)"
         else:
             info["stimulation_source"] = "none: an unstimulated trial"
+        info.update(spike_info[tid])
         info["notes"] = ([tm.note] if tm.note else []) + report.for_trial(tid)
         if tm.role is not None:
             info["role"] = tm.role
