@@ -1,12 +1,15 @@
-"""``muscle-jax import``: a wide lab export (one time column, then force/length columns per trial)
-as a dataset folder (manifest.json, one CSV per trial, overview.png;
-:mod:`muscle_jax.importers.wide`), or ``.ddf`` recordings, a file or a folder of them
-(:mod:`muscle_jax.cli.import_ddf`).
+"""``muscle-jax import``: lab recordings as a dataset folder (manifest.json, one CSV per trial,
+overview.png): a wide export (one time column, then force/length columns per trial;
+:mod:`muscle_jax.importers.wide`), long-format files (a trial per file;
+:mod:`muscle_jax.importers.long_csv`), digitised curves (:mod:`muscle_jax.importers.digitised`),
+or ``.ddf`` recordings, a file or a folder of them (:mod:`muscle_jax.cli.import_ddf`). The format
+is ``--format``'s, or told from the paths (:func:`source_format`).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 from pathlib import Path
@@ -17,8 +20,14 @@ from muscle_jax.cli import import_ddf
 from muscle_jax.cli.options import PROG, UsageError, path_arg
 from muscle_jax.cli.output import writing
 from muscle_jax.datasets import Dataset
-from muscle_jax.files import check_inputs_kept, output_lock
+from muscle_jax.errors import DataImportError
+from muscle_jax.files import check_inputs_kept, display_path, output_lock
+from muscle_jax.importers.ddf_dataset import SUFFIX as DDF_SUFFIX
+from muscle_jax.importers.digitised import import_digitised
+from muscle_jax.importers.long_csv import LONG_FORCE, import_long
+from muscle_jax.importers.long_csv import SUFFIX as CSV_SUFFIX
 from muscle_jax.importers.mapping import (
+    END,
     mapping_document,
     parse_mapping,
     read_mapping_document,
@@ -26,7 +35,11 @@ from muscle_jax.importers.mapping import (
 )
 from muscle_jax.importers.report import ImportReport
 from muscle_jax.importers.wide import import_wide
+from muscle_jax.importers.wide_csv import HEADER_UNIT, TIME_UNITS
 from muscle_jax.importers.write import write_import
+
+#: The formats ``--format`` names.
+FORMATS = ("wide", "long", "digitised", "ddf")
 
 
 def add_parser(commands) -> None:
@@ -42,8 +55,41 @@ def add_parser(commands) -> None:
     parser.add_argument(
         "file",
         type=path_arg,
-        metavar="FILE",
-        help="the export (CSV), or a .ddf file or a folder of them (docs/ddf.md)",
+        metavar="PATH",
+        help="the export (CSV), a long-format or digitised CSV or a folder of them, or a .ddf "
+        "file or a folder of them (docs/ddf.md)",
+    )
+    parser.add_argument(
+        "more",
+        nargs="*",
+        type=path_arg,
+        metavar="PATH",
+        help="more long-format or digitised files (or folders of them)",
+    )
+    parser.add_argument(
+        "--format",
+        choices=FORMATS,
+        help="the paths' format (default: .ddf for .ddf files or a folder of them, long for "
+        "several files or a folder of CSV files, long or wide for one CSV by its header; "
+        "digitised only when given; docs/importing.md)",
+    )
+    parser.add_argument(
+        "--resample",
+        type=float,
+        metavar="DT",
+        help="long and digitised only: resample each trial onto a uniform grid of step DT "
+        "seconds by linear interpolation (time that is not uniform is refused without it)",
+    )
+    parser.add_argument(
+        "--time-unit",
+        choices=sorted(TIME_UNITS),
+        help="digitised only: the unit of a bare 'x' column (default s)",
+    )
+    parser.add_argument(
+        "--remove-spikes",
+        action="store_true",
+        help="replace single-sample force spikes by their neighbours' mean (they are reported "
+        "either way)",
     )
     parser.add_argument(
         "--gear-ratio",
@@ -83,11 +129,73 @@ def add_parser(commands) -> None:
         "--stim-on", type=float, metavar="S", help="stimulation onset (s; default: inferred)"
     )
     parser.add_argument(
-        "--stim-off", type=float, metavar="S", help="stimulation end (s; default: inferred)"
+        "--stim-off",
+        type=_off_s,
+        metavar="S",
+        help="stimulation end (s, or 'end': to the end of the recording; default: inferred)",
     )
     parser.add_argument("--out", type=path_arg, required=True, metavar="DIR", help="dataset folder")
     parser.add_argument("--force", action="store_true", help="replace an existing output folder")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+
+def _off_s(text: str) -> float | str:
+    """``--stim-off``: seconds, or ``end``."""
+    if text.strip() == END:
+        return END
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds or 'end'") from None
+
+
+#: The most of a file's first line read to tell its format (bytes).
+_SNIFF_BYTES = 65536
+
+
+def _header_cells(path: Path) -> list[str] | None:
+    """The cells of a regular CSV file's first line; ``None`` for anything else (a FIFO or a
+    device must not be opened here: the reader refuses it with its message)."""
+    if not path.is_file():
+        return None
+    try:
+        with path.open(newline="", encoding="utf-8-sig", errors="replace") as fh:
+            return next(csv.reader([fh.readline(_SNIFF_BYTES)]), [])
+    except OSError:
+        return None
+
+
+def source_format(paths: list[Path], given: str | None) -> str:
+    """The format ``import`` reads ``paths`` in: ``given``, or ``"ddf"`` for a ``.ddf`` file or a
+    folder holding one, ``"long"`` for several paths or a folder of CSV files, and for one CSV
+    file ``"long"`` where its header names an unlabelled force column (``Force (N)``), else
+    ``"wide"``. Digitised curves are read only with ``--format digitised``. A folder holding
+    neither ``.ddf`` nor ``.csv`` files raises."""
+    if given is not None:
+        return given
+    first = paths[0]
+    if len(paths) == 1 and first.is_dir():
+        names = [p.suffix.lower() for p in first.iterdir()]
+        if DDF_SUFFIX in names:
+            return "ddf"
+        if CSV_SUFFIX in names:
+            return "long"
+        raise DataImportError(
+            f"{display_path(first)}: the folder holds no {DDF_SUFFIX} or {CSV_SUFFIX} file"
+        )
+    if len(paths) == 1 and first.suffix.lower() == DDF_SUFFIX:
+        return "ddf"
+    if len(paths) > 1:
+        return "long"
+    cells = _header_cells(first)
+    if cells is None:
+        return "wide"
+    for cell in cells:
+        match = HEADER_UNIT.match(cell.strip())
+        if match and LONG_FORCE.match(match["name"].strip()):
+            return "long"
+    # A file without a header is refused by the reader, which needs no mapping to say so.
+    return "wide" if any(c.strip() for c in cells) else "long"
 
 
 def import_summary(report: ImportReport, dataset: Dataset, out: Path) -> dict[str, Any]:
@@ -113,18 +221,33 @@ def import_summary(report: ImportReport, dataset: Dataset, out: Path) -> dict[st
 
 
 def run(args: argparse.Namespace) -> int:
-    if import_ddf.is_ddf_source(args.file):
+    paths = [args.file, *args.more]
+    kind = source_format(paths, args.format)
+    per_trial = {"--resample": args.resample, "--time-unit": args.time_unit}
+    if kind == "ddf":
+        extra = [flag for flag, v in per_trial.items() if v is not None]
+        extra += ["--remove-spikes"] if args.remove_spikes else []
+        extra += ["more than one PATH"] if args.more else []
+        if extra:
+            raise UsageError(f"{', '.join(extra)}: not for a .ddf import; see docs/ddf.md")
         return import_ddf.run(args)
     if args.gear_ratio is not None:
         raise UsageError("--gear-ratio: only for a .ddf file or a folder of them")
     if args.excitation_ms is not None:
         raise UsageError("--excitation-ms: only for a .ddf file or a folder of them")
+    if kind == "wide" and (args.more or args.resample is not None):
+        raise UsageError(
+            ("--resample" if args.resample is not None else "more than one PATH")
+            + ": not for a wide export (one file, uniformly sampled); see docs/importing.md"
+        )
+    if kind != "digitised" and args.time_unit is not None:
+        raise UsageError("--time-unit: only for digitised curves (--format digitised)")
     out = args.out
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
     with writing():
         args.resources.enter_context(output_lock(out))
-    inputs = [("the export", args.file)]
+    inputs: list[tuple[str, Path]] = [("an input", p) for p in paths]
     if args.mapping is not None:
         inputs.append(("--mapping", args.mapping))
     check_inputs_kept([], inputs, replaced=out)
@@ -155,7 +278,21 @@ def run(args: argparse.Namespace) -> int:
         stim_off_s=args.stim_off,
         where=str(args.mapping),
     )
-    dataset, report = import_wide(args.file, parse_mapping(doc, where))
+    mapping = parse_mapping(doc, where, require_trials=kind == "wide")
+    if kind == "wide":
+        dataset, report = import_wide(args.file, mapping, remove_spikes=args.remove_spikes)
+    elif kind == "long":
+        dataset, report = import_long(
+            paths, mapping, resample_dt=args.resample, remove_spikes=args.remove_spikes
+        )
+    else:
+        dataset, report = import_digitised(
+            paths,
+            mapping,
+            resample_dt=args.resample,
+            time_unit=args.time_unit or "s",
+            remove_spikes=args.remove_spikes,
+        )
     for line in report.lines():
         text = f"{PROG}: {line}"
         print(text.encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
@@ -165,18 +302,21 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(import_summary(report, dataset, out)))
         return 0
     lengths = sorted({len(t.protocol.time) for t in dataset.trials})
-    dt = dataset.trials[0].protocol.sample_dt
+    steps = sorted({round(t.protocol.sample_dt, 12) for t in dataset.trials})
     print(
-        f"imported {args.file}: {len(dataset.trials)} trials of "
+        f"imported {' '.join(str(p) for p in paths)} ({kind}): {len(dataset.trials)} trials of "
         + "/".join(str(n) for n in lengths)
-        + f" samples at {dt:g} s"
+        + " samples at "
+        + "/".join(f"{dt:g}" for dt in steps)
+        + " s"
     )
     for t in dataset.trials:
-        stim = (
-            f"stimulation {t.info['stim_on_s']:g}-{t.info['stim_off_s']:g} s"
-            if t.info.get("stimulated")
-            else "no stimulation"
-        )
+        if "stim_on_s" in t.info:
+            stim = f"stimulation {t.info['stim_on_s']:g}-{t.info['stim_off_s']:g} s"
+        elif t.info.get("stimulated"):
+            stim = "stimulation from its file's column"
+        else:
+            stim = "no stimulation"
         print(
             f"  {t.id:>8}  {t.info.get('role')!s:<10}  l_m {t.protocol.l_m[0]:7.2f} to "
             f"{t.protocol.l_m[-1]:7.2f} mm  {stim}"

@@ -219,6 +219,8 @@ def assemble(
         if tm.role is not None:
             info["role"] = tm.role
         trials.append(Trial(tid, tm.subject, protocol, force, info))
+    sources = dict.fromkeys(t.info["stimulation_source"] for t in trials)
+    report.stimulation_source = "; ".join(sources) if len(sources) > 1 else next(iter(sources))
     provenance = (
         f"{mapping.provenance.strip()} Imported with muscle_jax.importers from {what} as "
         f"{Path(mapping.source).name} describes them: MTC length = "

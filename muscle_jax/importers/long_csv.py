@@ -50,7 +50,8 @@ from muscle_jax.plausibility import Column
 
 #: Suffix of the files a folder import reads (any letter case).
 SUFFIX = ".csv"
-_FORCE = re.compile(r"^(?:force|f)$", re.IGNORECASE)
+#: The name (without its unit) of a long-format file's force column.
+LONG_FORCE = re.compile(r"^(?:force|f)$", re.IGNORECASE)
 _LENGTH = re.compile(r"^(?:length|l)$", re.IGNORECASE)
 _STIMULATION = re.compile(r"^(?:stimulation|stim)$", re.IGNORECASE)
 #: The units a stimulation column may name: none, or a dimensionless one.
@@ -95,7 +96,7 @@ def _classify(j: int, name: str, where: str) -> HeaderColumn:
         )
     for pattern, quantity, units in (
         (TIME_NAME, "time", TIME_UNITS),
-        (_FORCE, "force", FORCE_UNITS),
+        (LONG_FORCE, "force", FORCE_UNITS),
         (_LENGTH, "length", LENGTH_UNITS),
     ):
         if pattern.match(base):

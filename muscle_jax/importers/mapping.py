@@ -462,7 +462,7 @@ def mapping_document(
     length_smoothing_s: float | None = None,
     trials: Sequence[dict[str, Any]] = (),
     stim_on_s: float | None = None,
-    stim_off_s: float | None = None,
+    stim_off_s: float | str | None = None,
     where: str = "mapping",
 ) -> dict[str, Any]:
     """A mapping document from a mapping file's document (or none) and options that override it
