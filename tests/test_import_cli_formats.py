@@ -56,6 +56,9 @@ def test_the_format_is_told_from_the_paths(tmp_path):
     assert source_format([tmp_path / "ddf"], None) == "ddf"
     assert source_format([tmp_path / "empty.csv"], None) == "long"
     assert source_format([wide], "digitised") == "digitised"
+    dataset_csv = tmp_path / "t.csv"
+    dataset_csv.write_text("time_s,l_m_mm,stimulation,force_N\n0,40,0,1\n")
+    assert source_format([dataset_csv], None) == "long"
     with pytest.raises(DataImportError, match=r"the folder holds no \.ddf or \.csv file"):
         source_format([tmp_path / "none"], None)
 

@@ -75,7 +75,7 @@ def test_a_folder_imports_one_trial_per_file(tmp_path):
     np.testing.assert_array_equal(np.asarray(ramp.protocol.stimulation), cols["Stimulation"])
     np.testing.assert_array_equal(np.asarray(rest.protocol.stimulation), 0.0)
     assert ramp.info["source"]["file"] == "ramp1.csv" and rest.info["role"] == "passive"
-    assert ramp.info["stimulation_source"] == f"the stimulation column of {a}"
+    assert ramp.info["stimulation_source"] == "the file's stimulation column"
     assert rest.info["source"]["rows"] == [2, len(t) + 1] and b.exists()
 
 

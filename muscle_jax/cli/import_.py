@@ -35,7 +35,7 @@ from muscle_jax.importers.mapping import (
 )
 from muscle_jax.importers.report import ImportReport
 from muscle_jax.importers.wide import import_wide
-from muscle_jax.importers.wide_csv import HEADER_UNIT, TIME_UNITS
+from muscle_jax.importers.wide_csv import FORCE_NAME, HEADER_UNIT, LENGTH_NAME, TIME_UNITS
 from muscle_jax.importers.write import write_import
 
 #: The formats ``--format`` names.
@@ -168,9 +168,10 @@ def _header_cells(path: Path) -> list[str] | None:
 def source_format(paths: list[Path], given: str | None) -> str:
     """The format ``import`` reads ``paths`` in: ``given``, or ``"ddf"`` for a ``.ddf`` file or a
     folder holding one, ``"long"`` for several paths or a folder of CSV files, and for one CSV
-    file ``"long"`` where its header names an unlabelled force column (``Force (N)``), else
-    ``"wide"``. Digitised curves are read only with ``--format digitised``. A folder holding
-    neither ``.ddf`` nor ``.csv`` files raises."""
+    file ``"long"`` where its header names an unlabelled force column (``Force (N)``),
+    ``"wide"`` where it names a trial's force or length column (``F43 (N)``), else ``"long"``.
+    Digitised curves are read only with ``--format digitised``. A folder holding neither
+    ``.ddf`` nor ``.csv`` files raises."""
     if given is not None:
         return given
     first = paths[0]
@@ -190,12 +191,12 @@ def source_format(paths: list[Path], given: str | None) -> str:
     cells = _header_cells(first)
     if cells is None:
         return "wide"
-    for cell in cells:
-        match = HEADER_UNIT.match(cell.strip())
-        if match and LONG_FORCE.match(match["name"].strip()):
-            return "long"
-    # A file without a header is refused by the reader, which needs no mapping to say so.
-    return "wide" if any(c.strip() for c in cells) else "long"
+    names = [m["name"].strip() for c in cells if (m := HEADER_UNIT.match(c.strip()))]
+    if any(LONG_FORCE.match(name) for name in names):
+        return "long"
+    # Else wide where a column is a trial's force or length (F43 (N)); a header that is neither
+    # (or none) is refused by the long reader, which needs no mapping to say so.
+    return "wide" if any(FORCE_NAME.match(n) or LENGTH_NAME.match(n) for n in names) else "long"
 
 
 def import_summary(report: ImportReport, dataset: Dataset, out: Path) -> dict[str, Any]:

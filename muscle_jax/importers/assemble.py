@@ -114,7 +114,7 @@ def _stimulation(
                 tid,
             )
     elif trace.stimulation is not None:
-        return trace.stimulation, {"stimulation_source": f"the stimulation column of {trace.where}"}
+        return trace.stimulation, {"stimulation_source": "the file's stimulation column"}
     elif mapping.stim_on_s is not None and mapping.stim_off_s is not None:
         on, off = mapping.stim_on_s, mapping.stim_off_s
         source = f"given in {Path(mapping.source).name}"
