@@ -108,12 +108,20 @@ def _layout(tmp_path: Path, layout: str) -> Path:
         body = [[cell(name, k, i) for name in names for i in (0, 1)] for k in range(n)]
         if layout == "pairs-two-rows":
             rows = [[names[0], "", names[1], ""], ["X", "Y", "X", "Y"], *body]
+        elif layout == "blocks":
+            rows = []
+            for name in names:
+                rows += [
+                    ["x", name],
+                    *[[_s(a), _s(b)] for a, b in zip(*POINTS[name], strict=True)],
+                    [],
+                ]
         else:
             rows = [["Time (s)", names[0], "x", names[1]], *body]
     return _write_rows(tmp_path / f"{layout}.csv", rows)
 
 
-@pytest.mark.parametrize("layout", ["curve-x-y", "pairs-two-rows", "pairs-one-row"])
+@pytest.mark.parametrize("layout", ["curve-x-y", "pairs-two-rows", "pairs-one-row", "blocks"])
 def test_each_webplotdigitizer_layout_reads_the_same_curves(tmp_path, layout):
     curves = {c.name: c for c in read_curves(_layout(tmp_path, layout))}
     assert sorted(curves) == sorted(POINTS)
@@ -249,3 +257,42 @@ def test_a_curve_given_twice_is_refused(tmp_path):
     assert str(info.value) == (
         f"{b}: curve 'f7 (mN)' gives the force of trial 7, as curve 'F7 (N)' of {a} does"
     )
+
+
+KIRSCH = next(
+    (
+        p / "shared" / "data" / "external" / "kirsch_boskov_rymer_1994"
+        for p in Path(__file__).resolve().parents
+        if (p / "shared" / "data" / "external" / "kirsch_boskov_rymer_1994").is_dir()
+    ),
+    None,
+)
+
+
+@pytest.mark.skipif(KIRSCH is None, reason="../shared/data/external is not beside the project")
+def test_a_real_webplotdigitizer_export_is_read_block_by_block(tmp_path):
+    """Kirsch, Boskov & Rymer (1994) Fig. 9A: three curves, each block ``x,CurveN`` then its
+    points, blocks separated by a blank line. Its curves are stiffness against force, no trial's
+    force or length, so the import names the first curve it cannot place; renamed (as a user
+    renames datasets in the digitiser), each block reads as the points the csv module finds."""
+    path = KIRSCH / "Fig9A.csv"
+    with pytest.raises(DataImportError) as info:
+        read_curves(path)
+    assert str(info.value) == (
+        f"{path}: row 1, column 2: curve 'Curve1' is not a force or length curve of a trial "
+        "(name it like 'F51 (N)' or 'L51 (mm)' in the digitiser)"
+    )
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    blocks: list[list[list[float]]] = []
+    for r in rows:
+        if r[:1] == ["x"]:
+            blocks.append([])
+            r[1] = f"F{len(blocks)} (N)"
+        elif r and r[0].strip():
+            blocks[-1].append([float(v) for v in r])
+    assert len(blocks) == 3
+    curves = read_curves(_write_rows(tmp_path / "renamed.csv", rows))
+    assert [c.name for c in curves] == ["F1 (N)", "F2 (N)", "F3 (N)"]
+    for curve, block in zip(curves, blocks, strict=True):
+        np.testing.assert_array_equal(np.c_[curve.t, curve.y], np.array(block))

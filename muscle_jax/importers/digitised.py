@@ -3,14 +3,15 @@ in the same or separate files, time not uniform.
 
 A curve is one trace of one trial: its name says what it is, as a wide export's column name does
 (``F51 (N)``, ``L51 (mm)``: force or length, the trial's label, the unit; rename the curves so
-in the digitiser before exporting), and its points are ``(x, y)`` with ``x`` the time. Three CSV
+in the digitiser before exporting), and its points are ``(x, y)`` with ``x`` the time. These CSV
 layouts are read, as WebPlotDigitizer exports them:
 
 - one curve per pair of columns, row 1 naming each curve over its pair and row 2 ``X,Y`` under
   each (its "export all datasets" layout): ``F51 (N),,L51 (mm),`` / ``X,Y,X,Y``; curves may have
   different numbers of points (blank cells below the shorter);
 - one header row of pairs, the time's name over ``x`` and the curve's name over ``y`` (one
-  dataset's export: ``x,F51 (N)``, or ``Time (ms),F51 (N),Time (ms),L51 (mm)``);
+  dataset's export: ``x,F51 (N)``, or ``Time (ms),F51 (N),Time (ms),L51 (mm)``), and several
+  such blocks one below the other, each starting at its header row;
 - three columns ``curve,x,y``, one point per row, the curve's name in the first.
 
 The time unit is the ``x`` column's (``Time (s)``, ``t (ms)``), or ``time_unit`` where it is a
@@ -118,7 +119,7 @@ def _curve_kind(name: str, where: str, row: int, column: int) -> tuple[str, str,
     )
 
 
-def _time_factor(name: str, time_unit: str, where: str, column: int) -> float:
+def _time_factor(name: str, time_unit: str, where: str, column: int, row: int = 1) -> float:
     """The factor to s of an ``x`` column named ``name`` (a bare ``x`` is in ``time_unit``)."""
     if _BARE_X.match(name.strip()):
         return TIME_UNITS[time_unit]
@@ -126,7 +127,7 @@ def _time_factor(name: str, time_unit: str, where: str, column: int) -> float:
     if match and TIME_NAME.match(match["name"].strip()) and match["unit"] in TIME_UNITS:
         return TIME_UNITS[match["unit"]]
     raise DataImportError(
-        f"{where}: row 1, column {column} {name!r}: not a time column ('x', 'Time (s)' or "
+        f"{where}: row {row}, column {column} {name!r}: not a time column ('x', 'Time (s)' or "
         "'Time (ms)')"
     )
 
@@ -156,7 +157,7 @@ def _points(
 
 
 def read_curves(path: str | os.PathLike, *, time_unit: str = "s") -> list[Curve]:
-    """The curves of one digitised file, in any of the three layouts of the module docstring.
+    """The curves of one digitised file, in any of the layouts of the module docstring.
     Raises :class:`~muscle_jax.errors.DataImportError` naming the file, row and column of what
     cannot be read."""
     path = Path(path)
@@ -167,8 +168,7 @@ def read_curves(path: str | os.PathLike, *, time_unit: str = "s") -> list[Curve]
     rows = [(r, c) for r, c in csv_rows(text, where) if any(x.strip() for x in c)]
     if not rows:
         raise DataImportError(f"{where}: empty file (no header row)")
-    row1, head = rows[0]
-    head = [c.strip() for c in head]
+    head = [c.strip() for c in rows[0][1]]
     while head and not head[-1]:
         head.pop()
     curves: list[Curve] = []
@@ -184,27 +184,63 @@ def read_curves(path: str | os.PathLike, *, time_unit: str = "s") -> list[Curve]
             t, y, at = _points(points, 0, 1, factor_t, where, name)
             curves.append(_curve(name, where, int(at[0]), 3, t, y, at))
     else:
-        two_rows = len(rows) > 1 and all(
-            (_BARE_X if k % 2 == 0 else _BARE_Y).match(c.strip())
-            for k, c in enumerate(rows[1][1][: len(head) + (len(head) % 2)])
+        blocks = [rows] if _is_xy_row(rows[1][1] if len(rows) > 1 else []) else _blocks(rows)
+        for block in blocks:
+            curves.extend(_pair_curves(block, where, time_unit))
+    return curves
+
+
+def _is_xy_row(cells: list[str]) -> bool:
+    """Whether a row is the ``X,Y,X,Y`` second header row of the "export all" layout."""
+    named = [c.strip() for c in cells]
+    while named and not named[-1]:
+        named.pop()
+    return bool(named) and all(
+        (_BARE_X if k % 2 == 0 else _BARE_Y).match(c) for k, c in enumerate(named)
+    )
+
+
+def _blocks(rows: list[tuple[int, list[str]]]) -> list[list[tuple[int, list[str]]]]:
+    """The file cut into blocks, each starting at a header row (a row whose first cell is not a
+    number): one dataset's exports pasted one below the other (``x,Curve1`` ... ``x,Curve2``)."""
+    blocks: list[list[tuple[int, list[str]]]] = []
+    for row, cells in rows:
+        first = cells[0].strip() if cells else ""
+        try:
+            float(first)
+            header = False
+        except ValueError:
+            header = bool(first)
+        if header or not blocks:
+            blocks.append([])
+        blocks[-1].append((row, cells))
+    return blocks
+
+
+def _pair_curves(rows: list[tuple[int, list[str]]], where: str, time_unit: str) -> list[Curve]:
+    """The curves of one block of pairs of columns: its header row, the ``X,Y`` row under it
+    where the block has one, then the points."""
+    row1, cells = rows[0]
+    head = [c.strip() for c in cells]
+    while head and not head[-1]:
+        head.pop()
+    two_rows = len(rows) > 1 and _is_xy_row(rows[1][1])
+    if len(head) % 2 and not two_rows:
+        raise DataImportError(
+            f"{where}: row {row1}: {len(head)} named columns; a digitised file holds pairs "
+            "of columns (x, then the curve), or the columns 'curve,x,y'"
         )
-        if len(head) % 2 and not two_rows:
-            raise DataImportError(
-                f"{where}: row {row1}: {len(head)} named columns; a digitised file holds pairs "
-                "of columns (x, then the curve), or the columns 'curve,x,y'"
-            )
-        for j in range(0, len(head), 2):
-            if two_rows:
-                name, factor_t = head[j], TIME_UNITS[time_unit]
-            else:
-                name = head[j + 1]
-                factor_t = _time_factor(head[j], time_unit, where, j + 1)
-            if not name:
-                raise DataImportError(
-                    f"{where}: row {row1}, column {j + 1}: a curve without a name"
-                )
-            t, y, at = _points(rows, 2 if two_rows else 1, j, factor_t, where, name)
-            curves.append(_curve(name, where, row1, j + 2, t, y, at))
+    curves = []
+    for j in range(0, len(head), 2):
+        if two_rows:
+            name, factor_t = head[j], TIME_UNITS[time_unit]
+        else:
+            name = head[j + 1]
+            factor_t = _time_factor(head[j], time_unit, where, j + 1, row1)
+        if not name:
+            raise DataImportError(f"{where}: row {row1}, column {j + 1}: a curve without a name")
+        t, y, at = _points(rows, 2 if two_rows else 1, j, factor_t, where, name)
+        curves.append(_curve(name, where, row1, j + 2, t, y, at))
     return curves
 
 
