@@ -224,3 +224,41 @@ def test_a_mutated_file_imports_or_raises_data_import_error(edits, cut):
             assert "\n" not in str(exc)
         else:
             assert np.all(np.isfinite(dataset.trials[0].force))
+
+
+def test_ignored_columns_and_length_smoothing_apply_per_file(tmp_path):
+    t, length, force, _ = _trace(400)
+    noisy = length + 0.01 * np.random.default_rng(5).normal(size=len(t))
+    _write(
+        tmp_path / "r.csv",
+        ["Time (s)", "Temp (C)", "Length (mm)", "Force (N)"],
+        [t, 0 * t + 37, noisy, force],
+        fmt="{:.10g}",
+    )
+    mapping = _mapping(
+        ignore_columns=["Temp (C)"],
+        length_smoothing_s=0.005,
+        stimulation={"on_s": 0.1, "off_s": 0.3},
+    )
+    dataset, _ = import_long([tmp_path], mapping)
+    (trial,) = dataset.trials
+    cols = _read_back(tmp_path / "r.csv")
+    raw = cols["Length (mm)"]
+    # the centred moving average of 5 samples, written out, the series extended by its first and
+    # last value at the ends
+    ext = [raw[0]] * 2 + list(raw) + [raw[-1]] * 2
+    expected = np.array([sum(ext[k : k + 5]) / 5 for k in range(len(raw))])
+    np.testing.assert_allclose(np.asarray(trial.protocol.l_m), 40.0 + expected, rtol=1e-12)
+    assert trial.info["length_smoothing_samples"] == 5
+
+
+def test_infer_from_is_refused_for_per_file_trials(tmp_path):
+    t, length, force, _ = _trace(300)
+    _write(tmp_path / "a.csv", ["Time (s)", "Length (mm)", "Force (N)"], [t, length, force])
+    with pytest.raises(DataImportError) as info:
+        import_long([tmp_path], _mapping(stimulation={"infer_from": ["a"]}))
+    assert str(info.value) == (
+        "m.json: 'stimulation' 'infer_from' is for a wide export (one stimulation for the file); "
+        "here each trial without a window or a stimulation column has its stimulation inferred "
+        "from its own force"
+    )

@@ -46,11 +46,13 @@ def add_parser(commands) -> None:
     parser = commands.add_parser(
         "import",
         allow_abbrev=False,
-        help="import a wide lab export (time, then force/length per trial) as a dataset",
-        description="Import a wide lab export (one time column, then a force and a length column "
-        "per trial) as a dataset folder: manifest.json, one CSV per trial, overview.png. What each "
-        "trial is comes from a mapping file (docs/importing.md) or the options below, which "
-        "override it. Warnings and notes go to stderr.",
+        help="import lab recordings (wide or long CSV, digitised curves, .ddf) as a dataset",
+        description="Import lab recordings as a dataset folder: manifest.json, one CSV per trial, "
+        "overview.png. A wide export (one time column, then a force and a length column per "
+        "trial), long-format files (a trial per CSV file), digitised curves (--format digitised), "
+        "or .ddf recordings; the format is told from the paths unless --format gives it "
+        "(docs/importing.md). What each trial is comes from a mapping file or the options below, "
+        "which override it. Warnings and notes go to stderr.",
     )
     parser.add_argument(
         "file",

@@ -8,7 +8,9 @@ trial's MTC length is ``length_offset_mm`` plus its length; its stimulation is, 
 trial's own window in the mapping, the file's stimulation column, the mapping's window, or the
 window inferred from the trial's own force (:func:`muscle_jax.stimulation.infer_stimulation`);
 an unstimulated trial (role ``"passive"`` or ``"stimulated": false``) gets 0 throughout. A trial
-whose label the mapping does not list gets its label as id and no role.
+whose label the mapping does not list gets its label as id and no role. The mapping's
+``length_smoothing_s`` smooths each trial's length as in a wide import; its ``infer_from``
+(one stimulation for a whole file) is refused.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from muscle_jax.importers.report import ImportReport
 from muscle_jax.importers.spikes import handle_spikes
 from muscle_jax.plausibility import Column, check_columns, muscle_scale
 from muscle_jax.protocols import make_protocol
+from muscle_jax.smoothing import smooth_length, smoothing_width
 from muscle_jax.stimulation import infer_stimulation, stimulation_gate
 
 
@@ -165,6 +168,12 @@ def assemble(
     trials with one id, a column implausible for the muscle, a non-positive MTC length, a
     stimulation that can be neither read, given nor inferred.
     """
+    if mapping.infer_from is not None:
+        raise DataImportError(
+            f"{mapping.source}: 'stimulation' 'infer_from' is for a wide export (one stimulation "
+            "for the file); here each trial without a window or a stimulation column has its "
+            "stimulation inferred from its own force"
+        )
     chosen = _trial_mappings(traces, mapping)
     kept = [(trace, tm) for trace, tm in zip(traces, chosen, strict=True) if not tm.exclude]
     excluded = [tm.label for tm in chosen if tm.exclude]
@@ -187,6 +196,16 @@ def assemble(
     for trace, tm in kept:
         tid = str(tm.id)
         length = trace.length if tm.length_mm is None else np.full(len(trace.time), tm.length_mm)
+        width = None
+        if mapping.length_smoothing_s is not None and tm.length_mm is None:
+            width = smoothing_width(mapping.length_smoothing_s, trace.time, trace.where)
+            length = smooth_length(length, width)
+            report.add(
+                "note",
+                f"trial {tid}: length smoothed by a centred moving average of {width} samples "
+                f"({mapping.length_smoothing_s:g} s), as the mapping's length_smoothing_s says",
+                tid,
+            )
         l_m = mapping.length_offset_mm + length
         bad = np.flatnonzero(~(l_m > 0))
         if bad.size:
@@ -210,6 +229,8 @@ def assemble(
         info["length_offset_mm"] = mapping.length_offset_mm
         if tm.length_mm is not None:
             info["length_mm"] = tm.length_mm
+        elif width is not None:
+            info["length_smoothing_samples"] = width
         if trace.resampling is not None:
             info["resampling"] = trace.resampling
         info["stimulated"] = tm.is_stimulated

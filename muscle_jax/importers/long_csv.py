@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -112,11 +112,15 @@ def _classify(j: int, name: str, where: str) -> HeaderColumn:
     )
 
 
-def _header(cells: list[str], where: str) -> dict[str, HeaderColumn]:
-    """The columns of row 1 by quantity: time, force and length required, stimulation optional."""
+def _header(cells: list[str], ignore: Iterable[str], where: str) -> dict[str, HeaderColumn]:
+    """The columns of row 1 by quantity: time, force and length required, stimulation optional;
+    columns named in ``ignore`` (the mapping's ``ignore_columns``) are skipped."""
     found: dict[str, HeaderColumn] = {}
+    skip = set(ignore)
     for j, raw in enumerate(cells):
         name = raw.strip()
+        if name in skip:
+            continue
         if not name:
             raise DataImportError(f"{where}: row 1, column {j + 1}: a column without a name")
         col = _classify(j, name, where)
@@ -137,13 +141,15 @@ def read_long_csv(
     path: str | os.PathLike,
     *,
     resample_dt: float | None = None,
+    ignore_columns: Iterable[str] = (),
     report: ImportReport | None = None,
 ) -> Trace:
     """Read one long-format file as a :class:`~muscle_jax.importers.assemble.Trace` (module
     docstring). With ``resample_dt`` (s) the samples are resampled onto that uniform step by
     linear interpolation; without it, time that is not uniform raises, naming the first
-    non-uniform step. Raises :class:`~muscle_jax.errors.DataImportError` naming the file, row
-    and column of what cannot be read."""
+    non-uniform step. Columns named in ``ignore_columns`` are skipped. Raises
+    :class:`~muscle_jax.errors.DataImportError` naming the file, row and column of what cannot
+    be read."""
     path = Path(path)
     where = display_path(path)
     report = report if report is not None else ImportReport(path)
@@ -157,7 +163,7 @@ def read_long_csv(
         if not columns:
             if blank or row != 1:
                 raise DataImportError(f"{where}: row 1 is empty; the header must be row 1")
-            columns = _header(cells, where)
+            columns = _header(cells, ignore_columns, where)
             width = len(cells)
             values = {q: [] for q in columns}
             continue
@@ -250,7 +256,12 @@ def import_long(
     and the report of what was found and done."""
     files = csv_files(paths)
     report = ImportReport(files[0].parent if len(files) > 1 else files[0])
-    traces = [read_long_csv(f, resample_dt=resample_dt, report=report) for f in files]
+    traces = [
+        read_long_csv(
+            f, resample_dt=resample_dt, ignore_columns=mapping.ignore_columns, report=report
+        )
+        for f in files
+    ]
     names = ", ".join(f.name for f in files)
     dataset = assemble(
         traces,

@@ -357,7 +357,7 @@ def parse_mapping(
                     f"{ids[t.id.lower()] + 1}; ids must differ in more than letter case)"
                 )
             ids[t.id.lower()] = i
-    if infer_from is not None:
+    if infer_from is not None and require_trials:
         kept = {t.id for t in trials if not t.exclude}
         unknown = [i for i in infer_from if i not in kept]
         if unknown:
