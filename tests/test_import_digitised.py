@@ -296,3 +296,51 @@ def test_a_real_webplotdigitizer_export_is_read_block_by_block(tmp_path):
     assert [c.name for c in curves] == ["F1 (N)", "F2 (N)", "F3 (N)"]
     for curve, block in zip(curves, blocks, strict=True):
         np.testing.assert_array_equal(np.c_[curve.t, curve.y], np.array(block))
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(
+    layout=st.sampled_from(["curve-x-y", "pairs-two-rows", "pairs-one-row", "blocks"]),
+    edits=st.lists(
+        st.tuples(
+            st.integers(0, 20),
+            st.integers(0, 4),
+            st.sampled_from(
+                [
+                    "",
+                    "x",
+                    "X",
+                    "y",
+                    "nan",
+                    "inf",
+                    "-1e400",
+                    "1e308",
+                    "0",
+                    "-5",
+                    "F7 (kN)",
+                    "L8 (mm)",
+                    "curve",
+                ]
+            ),
+        ),
+        max_size=4,
+    ),
+    cut=st.integers(0, 2000),
+)
+def test_a_mutated_digitised_file_imports_or_raises_data_import_error(layout, edits, cut):
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = _layout(Path(tmp), layout)
+        rows = [line.split(",") for line in path.read_text().splitlines()]
+        for r, c, value in edits:
+            if r < len(rows) and c < len(rows[r]):
+                rows[r][c] = value
+        text = "\n".join(",".join(r) for r in rows)
+        path.write_text(text[: cut if cut < len(text) else None])
+        try:
+            dataset, _ = import_digitised([path], MAPPING, resample_dt=0.01)
+        except DataImportError as exc:
+            assert "\n" not in str(exc)
+        else:
+            assert all(np.all(np.isfinite(t.force)) for t in dataset.trials)

@@ -182,7 +182,7 @@ def read_curves(path: str | os.PathLike, *, time_unit: str = "s") -> list[Curve]
             groups.setdefault(name, []).append((row, ["", *cells[1:3]]))
         for name, points in groups.items():
             t, y, at = _points(points, 0, 1, factor_t, where, name)
-            curves.append(_curve(name, where, int(at[0]), 3, t, y, at))
+            curves.append(_curve(name, where, points[0][0], 3, t, y, at))
     else:
         blocks = [rows] if _is_xy_row(rows[1][1] if len(rows) > 1 else []) else _blocks(rows)
         for block in blocks:
