@@ -197,3 +197,14 @@ def test_hostile_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys
     assert code == 2
     assert err.count("\n") == 1 and err.startswith(f"muscle-jax: error: {HOSTILE[case]}"), err
     assert not (tmp_path / "out").exists()
+
+
+def test_an_output_folder_holding_an_input_is_not_replaced(tmp_path, capsys):
+    path = _long(tmp_path / "raw" / "a.csv")
+    code = main(["import", str(path), *MUSCLE, "--out", str(tmp_path / "raw"), "--force"])
+    assert code == 2
+    assert capsys.readouterr().err == (
+        f"muscle-jax: error: {tmp_path / 'raw'}: holds {path}, which this run reads as a "
+        "long-format file; replacing the folder would delete it: choose another output folder\n"
+    )
+    assert path.is_file()

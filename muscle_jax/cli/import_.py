@@ -250,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: exists and is not a folder")
     with writing():
         args.resources.enter_context(output_lock(out))
-    inputs: list[tuple[str, Path]] = [("an input", p) for p in paths]
+    what = {"wide": "the export", "long": "a long-format file", "digitised": "a digitised file"}
+    inputs: list[tuple[str, Path]] = [(what[kind], p) for p in paths]
     if args.mapping is not None:
         inputs.append(("--mapping", args.mapping))
     check_inputs_kept([], inputs, replaced=out)
