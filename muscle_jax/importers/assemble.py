@@ -122,13 +122,7 @@ def _stimulation(
         on, off = mapping.stim_on_s, mapping.stim_off_s
         source = f"given in {Path(mapping.source).name}"
     else:
-        try:
-            found = infer_stimulation(t, trace.force, where=f"{trace.where}: trial {tid}")
-        except DataImportError as exc:
-            raise DataImportError(
-                f"{exc}; give the trial's stimulation ('stimulation' in the mapping, or a "
-                "stimulation column)"
-            ) from None
+        found = infer_stimulation(t, trace.force, where=f"{trace.where}: trial {tid}")
         on, off = float(t[found.on_index]), float(t[found.off_index])
         report.inferred[tid] = found
         source = "inferred from the trial's own force (docs/importing.md)"
@@ -241,7 +235,7 @@ def assemble(
             info["role"] = tm.role
         trials.append(Trial(tid, tm.subject, protocol, force, info))
     sources = dict.fromkeys(t.info["stimulation_source"] for t in trials)
-    report.stimulation_source = "; ".join(sources) if len(sources) > 1 else next(iter(sources))
+    report.stimulation_source = "; ".join(sources)
     provenance = (
         f"{mapping.provenance.strip()} Imported with muscle_jax.importers from {what} as "
         f"{Path(mapping.source).name} describes them: MTC length = "
