@@ -308,7 +308,8 @@ def run(args: argparse.Namespace) -> int:
     lengths = sorted({len(t.protocol.time) for t in dataset.trials})
     steps = sorted({round(t.protocol.sample_dt, 12) for t in dataset.trials})
     print(
-        f"imported {' '.join(str(p) for p in paths)} ({kind}): {len(dataset.trials)} trials of "
+        f"imported {' '.join(str(p) for p in paths)}{'' if kind == 'wide' else f' ({kind})'}: "
+        f"{len(dataset.trials)} trials of "
         + "/".join(str(n) for n in lengths)
         + " samples at "
         + "/".join(f"{dt:g}" for dt in steps)
