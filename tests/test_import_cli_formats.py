@@ -16,7 +16,6 @@ import pytest
 import muscle_jax as mj
 from muscle_jax.cli import main
 from muscle_jax.cli.import_ import source_format
-from muscle_jax.errors import DataImportError
 from muscle_jax.importers.long_csv import import_long
 from muscle_jax.importers.mapping import parse_mapping
 
@@ -59,8 +58,7 @@ def test_the_format_is_told_from_the_paths(tmp_path):
     dataset_csv = tmp_path / "t.csv"
     dataset_csv.write_text("time_s,l_m_mm,stimulation,force_N\n0,40,0,1\n")
     assert source_format([dataset_csv], None) == "long"
-    with pytest.raises(DataImportError, match=r"the folder holds no \.ddf or \.csv file"):
-        source_format([tmp_path / "none"], None)
+    assert source_format([tmp_path / "none"], None) == "ddf"  # whose reader refuses it
 
 
 def test_a_folder_of_long_files_imports_as_the_library_does(tmp_path, capsys):
@@ -178,7 +176,7 @@ def _hostile(tmp_path: Path, case: str) -> list[str]:
 
 HOSTILE = {
     "empty-file": "<tmp>/e.csv: empty file (no header row)",
-    "folder-without-csv": "<tmp>/d: the folder holds no .ddf or .csv file",
+    "folder-without-csv": "<tmp>/d: the folder holds no .ddf file",
     "duplicate-ids": "<tmp>/d2/T.csv: trial id 'T' is also the id of <tmp>/d1/t.csv (ids must "
     "differ in more than letter case; give each an 'id' in the mapping)",
     "mixed-units": "<tmp>/b.csv: column 1 'Time (ms)': read as milliseconds, a sample interval "

@@ -20,8 +20,7 @@ from muscle_jax.cli import import_ddf
 from muscle_jax.cli.options import PROG, UsageError, path_arg
 from muscle_jax.cli.output import writing
 from muscle_jax.datasets import Dataset
-from muscle_jax.errors import DataImportError
-from muscle_jax.files import check_inputs_kept, display_path, output_lock
+from muscle_jax.files import check_inputs_kept, output_lock
 from muscle_jax.importers.ddf_dataset import SUFFIX as DDF_SUFFIX
 from muscle_jax.importers.digitised import import_digitised
 from muscle_jax.importers.long_csv import LONG_FORCE, import_long
@@ -169,23 +168,18 @@ def _header_cells(path: Path) -> list[str] | None:
 
 def source_format(paths: list[Path], given: str | None) -> str:
     """The format ``import`` reads ``paths`` in: ``given``, or ``"ddf"`` for a ``.ddf`` file or a
-    folder holding one, ``"long"`` for several paths or a folder of CSV files, and for one CSV
-    file ``"long"`` where its header names an unlabelled force column (``Force (N)``),
+    folder holding one, ``"long"`` for several paths or a folder of CSV files (and no ``.ddf``),
+    and for one CSV file ``"long"`` where its header names an unlabelled force column
+    (``Force (N)``),
     ``"wide"`` where it names a trial's force or length column (``F43 (N)``), else ``"long"``.
     Digitised curves are read only with ``--format digitised``. A folder holding neither
-    ``.ddf`` nor ``.csv`` files raises."""
+    ``.ddf`` nor ``.csv`` files is ``"ddf"``, whose reader refuses it."""
     if given is not None:
         return given
     first = paths[0]
     if len(paths) == 1 and first.is_dir():
         names = [p.suffix.lower() for p in first.iterdir()]
-        if DDF_SUFFIX in names:
-            return "ddf"
-        if CSV_SUFFIX in names:
-            return "long"
-        raise DataImportError(
-            f"{display_path(first)}: the folder holds no {DDF_SUFFIX} or {CSV_SUFFIX} file"
-        )
+        return "long" if CSV_SUFFIX in names and DDF_SUFFIX not in names else "ddf"
     if len(paths) == 1 and first.suffix.lower() == DDF_SUFFIX:
         return "ddf"
     if len(paths) > 1:
