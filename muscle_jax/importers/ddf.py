@@ -38,7 +38,7 @@ import numpy as np
 from muscle_jax.errors import DataImportError
 from muscle_jax.files import read_input_bytes
 
-#: Largest ``.ddf`` file read (bytes), as for a CSV export (``importing.MAX_CSV_BYTES``).
+#: Largest ``.ddf`` file read (bytes), as for a CSV export (``importers.wide_csv.MAX_CSV_BYTES``).
 MAX_DDF_BYTES = 200_000_000
 
 #: Length units a calibration may give, and the factor to mm.
