@@ -304,7 +304,7 @@ def test_non_utf8_dataset_folder_for_predict(capsys, tmp_path):
         (["simulate", "--model", "h", "--out", ""], "argument --out: an empty path names no"),
         (["simulate", "--model", "h", "--params", ""], "argument --params: must not be empty"),
         (["fit", "--model", "h", "--data", ""], "argument --data: an empty path names no file"),
-        (["import", "", "--out", "x"], "argument FILE: an empty path names no file or folder"),
+        (["import", "", "--out", "x"], "argument PATH: an empty path names no file or folder"),
         (["fit", "--model", "h", "--seed", "-1"], "argument --seed: must be at least 0, got -1"),
         (["simulate", "--model", "h", "--max-steps", "0"], "--max-steps: must be a positive"),
         (["sweep", "--model", "h", "--max-memory", "nan"], "--max-memory: must be a positive"),

@@ -206,3 +206,38 @@ def test_an_output_folder_holding_an_input_is_not_replaced(tmp_path, capsys):
         "long-format file; replacing the folder would delete it: choose another output folder\n"
     )
     assert path.is_file()
+
+
+@pytest.mark.parametrize(
+    ("given", "missing"),
+    [
+        ([], "--muscle NAME, --provenance TEXT, --length-offset MM: "),
+        (MUSCLE[:2], "--provenance TEXT, --length-offset MM: "),
+        (MUSCLE[:4], "--length-offset MM: "),
+    ],
+    ids=["none", "muscle", "muscle-provenance"],
+)
+def test_an_import_without_a_mapping_names_the_options_it_lacks(tmp_path, capsys, given, missing):
+    path = _long(tmp_path / "in" / "a.csv")
+    out = tmp_path / "out"
+    assert main(["import", str(path), *given, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert (
+        err[0]
+        == f"muscle-jax: error: {missing}required without --mapping MAP.json (docs/importing.md)"
+    )
+    assert not out.exists()
+
+
+def test_a_wide_export_without_a_mapping_asks_for_its_trials(tmp_path, capsys):
+    path = tmp_path / "wide.csv"
+    path.write_text("Time (s),F1 (N),L1 (mm)\n0,1,2\n0.001,1,2\n")
+    out = tmp_path / "out"
+    assert main(["import", str(path), *MUSCLE, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "muscle-jax: error: --trial LABEL:ID (one per trial): required without --mapping"
+        " MAP.json (docs/importing.md)"
+    ]
+    assert not out.exists()

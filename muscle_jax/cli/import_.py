@@ -276,6 +276,8 @@ def run(args: argparse.Namespace) -> int:
         stim_off_s=args.stim_off,
         where=str(args.mapping),
     )
+    if args.mapping is None:
+        _require_options(args, kind)
     mapping = parse_mapping(doc, where, require_trials=kind == "wide")
     if kind == "wide":
         dataset, report = import_wide(args.file, mapping, remove_spikes=args.remove_spikes)
@@ -324,3 +326,22 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(report.messages)} message(s), {len(report.warnings)} warning(s), on stderr")
     print(f"wrote {out} (manifest.json, {len(dataset.trials)} trial CSVs, overview.png)")
     return 0
+
+
+#: What a mapping file's keys are as options, for an import without ``--mapping``.
+_KEY_OPTIONS = (
+    ("muscle", "--muscle NAME"),
+    ("provenance", "--provenance TEXT"),
+    ("length_offset", "--length-offset MM"),
+)
+
+
+def _require_options(args, kind: str) -> None:
+    """Name the options an import without ``--mapping`` lacks, as options (not mapping keys)."""
+    missing = [option for attr, option in _KEY_OPTIONS if getattr(args, attr) is None]
+    if kind == "wide" and not args.trial:
+        missing.append("--trial LABEL:ID (one per trial)")
+    if missing:
+        raise UsageError(
+            f"{', '.join(missing)}: required without --mapping MAP.json (docs/importing.md)"
+        )
