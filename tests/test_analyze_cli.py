@@ -218,6 +218,36 @@ def test_folder_import_one_trial_per_file_each_with_its_own_stimulation(capsys, 
     ]
 
 
+def test_several_ddf_files_import_as_the_folder_of_them_does(capsys, tmp_path):
+    """``import a.ddf b.ddf`` writes the dataset that a folder holding the two gives: the same
+    manifest but for its provenance, and the same trial CSVs."""
+    names = ["twitch.ddf", "tetanus.ddf"]
+    folder = _links(tmp_path / "ddf", names)
+    assert _run(capsys, "import", folder, "--out", tmp_path / "folder")[0] == 0
+    rc, out, err = _run(capsys, "import", *(WL / n for n in names), "--out", tmp_path / "files")
+    assert rc == 0, err
+    assert (
+        out.splitlines()[0]
+        == f"imported {WL / names[0]}, {WL / names[1]}: 2 trial(s) of unknown muscle"
+    )
+    by_folder, by_files = (load_dataset(tmp_path / d) for d in ("folder", "files"))
+    assert [t.id for t in by_files.trials] == ["twitch", "tetanus"]
+    for a in by_folder.trials:
+        b = next(t for t in by_files.trials if t.id == a.id)
+        np.testing.assert_array_equal(a.force, b.force)
+        np.testing.assert_array_equal(a.protocol.l_m, b.protocol.l_m)
+        np.testing.assert_array_equal(a.protocol.stimulation, b.protocol.stimulation)
+        assert a.info == b.info
+
+
+def test_ddf_and_csv_files_in_one_import_exit_2(capsys, tmp_path):
+    csv = tmp_path / "t.csv"
+    csv.write_text("Time (s),Length (mm),Force (N)\n0,1,1\n0.001,1,1\n")
+    rc, _, err = _run(capsys, "import", WL / "twitch.ddf", csv, "--out", tmp_path / "d")
+    _one_line_error(rc, err, "PATH: .ddf recordings and CSV files in one import")
+    assert not (tmp_path / "d").exists()
+
+
 @pytest.mark.parametrize(
     ("header", "options", "offset"),
     [

@@ -168,7 +168,8 @@ def _header_cells(path: Path) -> list[str] | None:
 
 def source_format(paths: list[Path], given: str | None) -> str:
     """The format ``import`` reads ``paths`` in: ``given``, or ``"ddf"`` for a ``.ddf`` file or a
-    folder holding one, ``"long"`` for several paths or a folder of CSV files (and no ``.ddf``),
+    folder holding one or several ``.ddf`` files, ``"long"`` for other sets of paths or a folder
+    of CSV files (and no ``.ddf``),
     and for one CSV file ``"long"`` where its header names an unlabelled force column
     (``Force (N)``),
     ``"wide"`` where it names a trial's force or length column (``F43 (N)``), else ``"long"``.
@@ -183,7 +184,8 @@ def source_format(paths: list[Path], given: str | None) -> str:
     if len(paths) == 1 and first.suffix.lower() == DDF_SUFFIX:
         return "ddf"
     if len(paths) > 1:
-        return "long"
+        ddf = [not p.is_dir() and p.suffix.lower() == DDF_SUFFIX for p in paths]
+        return "ddf" if all(ddf) else "long"
     cells = _header_cells(first)
     if cells is None:
         return "wide"
@@ -224,10 +226,13 @@ def run(args: argparse.Namespace) -> int:
     if kind == "ddf":
         extra = [flag for flag, v in per_trial.items() if v is not None]
         extra += ["--remove-spikes"] if args.remove_spikes else []
-        extra += ["more than one PATH"] if args.more else []
         if extra:
             raise UsageError(f"{', '.join(extra)}: not for a .ddf import; see docs/ddf.md")
         return import_ddf.run(args)
+    if any(p.suffix.lower() == DDF_SUFFIX for p in paths):
+        raise UsageError(
+            "PATH: .ddf recordings and CSV files in one import; import them as two datasets"
+        )
     if args.gear_ratio is not None:
         raise UsageError("--gear-ratio: only for a .ddf file or a folder of them")
     if args.excitation_ms is not None:

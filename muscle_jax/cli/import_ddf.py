@@ -1,5 +1,5 @@
-"""``muscle-jax import FILE.ddf`` and ``muscle-jax import FOLDER_OF_DDF``: Aurora Scientific
-``.ddf`` recordings as a dataset folder, one trial per file
+"""``muscle-jax import FILE.ddf [FILE.ddf ...]`` and ``muscle-jax import FOLDER_OF_DDF``: Aurora
+Scientific ``.ddf`` recordings as a dataset folder, one trial per file
 (:func:`muscle_jax.importers.ddf_dataset.ddf_dataset`); :mod:`muscle_jax.cli.import_` dispatches
 here on a ``.ddf`` file or a folder."""
 
@@ -75,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: exists and is not a folder")
     with writing():
         args.resources.enter_context(output_lock(out))
-    files = ddf_files(args.file)
+    sources = [args.file, *args.more]
+    files = [f for source in sources for f in ddf_files(source)]
     check_inputs_kept([], [("a .ddf file", f) for f in files], replaced=out)
     if out.is_dir() and any(out.iterdir()) and not args.force:
         raise UsageError(f"--out {out}: exists and is not empty; use --force to replace it")
@@ -93,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary(dataset, out)))
         return 0
-    print(f"imported {display_path(args.file)}: {len(dataset.trials)} trial(s) of {dataset.muscle}")
+    named = ", ".join(display_path(source) for source in sources)
+    print(f"imported {named}: {len(dataset.trials)} trial(s) of {dataset.muscle}")
     for t in dataset.trials:
         print(
             f"  {t.id:>12}  {t.info['kind']:<8}  {len(t.protocol.time)} samples at "
