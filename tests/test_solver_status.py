@@ -244,11 +244,11 @@ def test_command_refuses_an_unsolved_result(tmp_path, capsys, command, values):
 
 
 def test_reproduce_refuses_an_unsolved_result(tmp_path, capsys, monkeypatch):
-    import muscle_jax.report as report
+    import muscle_jax.paper.build as build
 
-    stiff = report.load_params
+    stiff = build.load_params
     monkeypatch.setattr(
-        report,
+        build,
         "load_params",
         lambda source, *, model: with_values(stiff(source, model=model), {"see_s": STIFF_SEE_S}),
     )

@@ -1,5 +1,5 @@
 """``muscle-jax reproduce``: the paper's Figs 2-5, its seven findings and its Sect. 4.1 errors
-(report.md and the figures beside it; :mod:`muscle_jax.report`)."""
+(report.md and the figures beside it; :mod:`muscle_jax.paper`)."""
 
 from __future__ import annotations
 
@@ -23,8 +23,10 @@ from muscle_jax.cli.options import (
 from muscle_jax.cli.output import claim_out
 from muscle_jax.datasets import load_dataset
 from muscle_jax.files import atomic_open
+from muscle_jax.paper.build import build_report
+from muscle_jax.paper.figures import FIGURES
+from muscle_jax.paper.tables import error_table_text
 from muscle_jax.plotting import save_figure
-from muscle_jax.report import FIGURES, build_report, error_table_text
 from muscle_jax.simulate import DEFAULT_DT
 
 #: The files the command writes into its output folder.
