@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import functools
-from typing import Any, Literal, NamedTuple
+from collections.abc import Hashable
+from typing import Any, Literal, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -63,7 +64,10 @@ def sweep(
     check_params(resolve_model(model), params)
     check_protocol(protocols)
     axes = {"protocols": (None, 0), "params": (0, None), "both": (0, 0)}[over]
-    one = _one_contraction(model, dt, iterations, jnp.dtype(dtype), remat_steps)
+    # A Model is a NamedTuple of a name, a type and functions, all hashable, as lru_cache needs;
+    # mypy cannot tell that of its Callable fields.
+    key = cast(Hashable, model)
+    one = _one_contraction(key, dt, iterations, jnp.dtype(dtype), remat_steps)
     if mesh is None:
         return jax.vmap(one, in_axes=axes)(params, protocols)
     return sharded_vmap(one, axes, mesh, params, protocols)
