@@ -9,9 +9,10 @@ Stage 1, isometric (H: an isometric contraction has no history to speak of): ``F
 ``tau_rise``, ``tau_decay`` and ``see_s`` from the twitch and the tetanus up to its peak, from
 ``rat_gm`` scaled to the tetanus (``scaled_start``); the result is
 ``data/workloopr/workloopr_muscle.json``. Stage 2, the work loop, cycles 4-6 (L0 to L0), on the
-stage-1 constants (``RUNS``): H as it is (the baseline without history), H with its
-force-velocity curve free, H with its activation refitted (a diagnostic), MH's Eq 6 amplitudes
-and ED's kernel amplitudes. ``--stage workloop`` takes stage 1's result from the file.
+stage-1 constants (``RUNS``): H as it is, then H, MH and ED each with the activation time
+constants refitted on the loop, MH and ED also with their own history amplitudes (H with the
+activation refitted is the baseline without history). ``--stage workloop`` takes stage 1's
+result from the file.
 
 Pulses drive the activation through ``excitation_gate`` with ``T_e`` = ``EXCITATION_S`` (4 ms;
 the tutorial gives the reason). ``dt`` is the recordings' sample interval, 0.1 ms.
@@ -59,22 +60,34 @@ EXCITATION_S = 0.004
 GEAR_RATIO = 2.0
 CYCLES = (4, 5, 6)
 ISOMETRIC_FREE = ("F_o", "tau_rise", "tau_decay", "see_s")
-#: The work-loop runs, each on the isometric fit's element constants: H as they are (the baseline
-#: without history), H with its force-velocity curve free (the only element constants an
-#: isometric contraction leaves open), H with its activation time constants refitted (a
-#: diagnostic: what the work loop asks of them), MH's Eq 6 amplitudes (Table 1's decay rates
-#: kept) and ED's kernel amplitudes (Table 2's rates kept, as in the paper's Sect. 2.4).
+#: The work-loop runs, each on the isometric fit's element constants. H as it is (no constant
+#: fitted to the loop: how far the isometric constants carry). Then each model with the same
+#: activation time constants free on the loop, plus its own history constants: H nothing more (the
+#: baseline without history); MH the length-independent amplitude ``h_j`` of each Eq 6 pair (``f_j``
+#: and ``h_j`` are not both identifiable on one loop; Table 1's rates and ``f_j`` at
+#: ``HISTORY_START_FRACTION`` of Table 1 kept); ED the amplitudes ``B`` (7 ms decay) and ``D``
+#: (permanent) of its kernel, one of each pair the loop cannot tell apart (``A`` with ``D``, ``B``
+#: with ``C``), Table 2's rates kept as in the paper's Sect. 2.4. MH and ED start from H's
+#: activation refit and from ``HISTORY_START_FRACTION`` of their amplitudes. MH's amplitudes are
+#: also fitted alone, on H's refitted activation (fewer free constants).
+ACTIVATION = ("tau_rise", "tau_decay")
 RUNS = (
     ("h", "H, isometric constants", ()),
-    ("h", "H, force-velocity fitted", ("fv_vmax", "fv_k", "fv_c_ec", "fv_b_ec")),
-    ("h", "H, activation refitted", ("tau_rise", "tau_decay")),
-    ("mh", "MH, history fitted", ("f_ec", "h_ec", "f_co", "h_co")),
-    ("ed", "ED, history fitted", ("A", "B", "C", "D")),
+    ("h", "H, activation fitted", ACTIVATION),
+    ("mh", "MH, activation + h_ec, h_co fitted", (*ACTIVATION, "h_ec", "h_co")),
+    ("mh", "MH, h_ec, h_co fitted on H's activation", ("h_ec", "h_co")),
+    ("ed", "ED, activation + B, D fitted", (*ACTIVATION, "B", "D")),
 )
 STEPS = 60
-#: MH's fit starts at this fraction of Table 1's Eq 6 amplitudes: Table 1's own values (fitted
-#: to ramps of at most 4 l_oce/s) clip the CE velocity at its bound on most samples of this loop.
-MH_START_FRACTION = 0.1
+#: The work-loop fits' most steps and integration step: they run at ``CHECK_DT``, so that they
+#: minimise the loss of the simulation that is checked (at ``DT`` the fitted constants of MH and ED
+#: ended where the check at ``CHECK_DT`` is not solved, docs/workloop-tutorial.md).
+LOOP_STEPS = 100
+#: MH's and ED's history amplitudes start at this fraction of Table 1's (MH) and ``ed_default``'s
+#: (ED): Table 1's own values (fitted to ramps of at most 4 l_oce/s) clip the CE velocity at its
+#: bound on most samples of this loop.
+HISTORY_START_FRACTION = 0.1
+HISTORY_AMPLITUDES = {"mh": ("f_ec", "h_ec", "f_co", "h_co"), "ed": ("A", "B", "C", "D")}
 
 
 def passive_pee_p(params: mj.Params, force_N: float, l_m: float) -> float:
@@ -250,16 +263,19 @@ def workloop_stage(folder: Path, elements: mj.Params) -> None:
     )
     print("  measured work: " + ", ".join(f"{c.work_J * 1e3:.3f}" for c in measured.cycles) + " mJ")
     loops = {}
+    activation = {}
     for model, label, free in RUNS:
         start = mj.load_params(None, model=model)
         start = with_values(
             start,
             {k: v for k, v in params_to_values(elements).items() if k in start.muscle._fields},
         )
-        if model == "mh":
-            amplitudes = ("f_ec", "h_ec", "f_co", "h_co")
+        if model in HISTORY_AMPLITUDES:
+            values = params_to_values(start)
             start = with_values(
-                start, {k: MH_START_FRACTION * params_to_values(start)[k] for k in amplitudes}
+                start,
+                {k: HISTORY_START_FRACTION * values[k] for k in HISTORY_AMPLITUDES[model]}
+                | activation,
             )
         params = start
         if free:
@@ -269,7 +285,7 @@ def workloop_stage(folder: Path, elements: mj.Params) -> None:
             t0 = time.perf_counter()
             try:
                 result = fitting.fit(
-                    model, start, batches, free, optimizer="lm", steps=STEPS, dt=DT
+                    model, start, batches, free, optimizer="lm", steps=LOOP_STEPS, dt=CHECK_DT
                 )
             except MuscleJaxError as exc:
                 print(f"work loop, {label}: refused after {time.perf_counter() - t0:.1f} s: {exc}")
@@ -277,6 +293,8 @@ def workloop_stage(folder: Path, elements: mj.Params) -> None:
                 continue
             report_fit(f"work loop, {label}", result, time.perf_counter() - t0)
             params = result.params
+            if model == "h" and free == ACTIVATION:
+                activation = {k: result.values[k] for k in ACTIVATION}
         try:
             model_force = simulated(model, params, fitted, subject)
         except SolverError as exc:
@@ -298,9 +316,13 @@ def workloop_stage(folder: Path, elements: mj.Params) -> None:
             raise RuntimeError("the model's cycles are not the recording's")
         rmse = float(np.sqrt(np.mean((force[span] - rec.force_N[span]) ** 2)))
         works = ", ".join(f"{c.work_J * 1e3:.3f}" for c in loop.cycles)
+        off = ", ".join(
+            f"{100 * (c.work_J / m.work_J - 1):+.0f}"
+            for c, m in zip(loop.cycles, measured.cycles, strict=True)
+        )
         print(
-            f"  {label}: work {works} mJ; force RMSE over cycles 4-6 {rmse:.4f} N "
-            f"({100 * rmse / peak:.1f} % of peak)"
+            f"  {label}: work {works} mJ ({off} % against measured); force RMSE over "
+            f"cycles 4-6 {rmse:.4f} N ({100 * rmse / peak:.1f} % of peak)"
         )
         loops[label] = force
     fig = Figure(figsize=(3.6 * len(loops), 3.6))
