@@ -48,8 +48,8 @@ IMAGES = Path("docs/images")
 L_MTC = 46.54
 #: Integration step = the recordings' sample interval (10 kHz), s.
 DT = 1e-4
-#: The step and Newton iterations of every simulation whose numbers are reported: at ``DT`` and
-#: the default 4 iterations the CE-SEE balance is not solved at the first sample of the work
+#: The step and Newton iterations of every simulation whose numbers are reported, and the step of
+#: the work-loop fits: at ``DT`` the CE-SEE balance is not solved at the first sample of the work
 #: loop's pulse trains (the tutorial gives the residuals); at 25 us with 8 iterations it is.
 CHECK_DT = 2.5e-5
 CHECK_ITERATIONS = 8
