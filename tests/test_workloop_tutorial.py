@@ -13,6 +13,7 @@ import pytest
 
 import muscle_jax as mj
 from muscle_jax.analysis.timing import isometric_timing
+from muscle_jax.analysis.workloop import analyze_workloop
 from muscle_jax.importers.ddf import read_ddf
 from muscle_jax.plausibility import force_problem, muscle_scale
 
@@ -87,3 +88,70 @@ def test_twitch_predicted_with_the_file_has_the_stated_rmse_and_timing():
     # One sample (0.1 ms) either way: the tutorial's times are from the 25 us check step.
     assert abs(peak_ms - TWITCH_PEAK_MS) <= 0.15
     assert abs(relaxed_ms - TWITCH_RELAXED_50_MS) <= 0.15
+
+
+#: The tutorial's work-loop results (step 4): each model's fitted constants as printed, and its
+#: work in cycles 4-6 (mJ) and force RMSE over them (N), from the solved 25 us check simulation.
+WORKLOOP_RESULTS = {
+    "H, activation fitted": (
+        "h",
+        {"tau_rise": 0.00394215, "tau_decay": 0.00659626},
+        (0.303, 0.300, 0.334),
+        1.0854,
+    ),
+    "MH, h_ec, h_co fitted on H's activation": (
+        "mh",
+        {"tau_rise": 0.00394215, "tau_decay": 0.00659626, "h_ec": -0.344601, "h_co": -1.17626},
+        (0.391, 0.407, 0.460),
+        1.0780,
+    ),
+    "ED, activation + B, D fitted": (
+        "ed",
+        {"tau_rise": 0.0223564, "tau_decay": 0.0106049, "B": 10.9025, "D": -5.56701},
+        (2.769, 3.129, 3.500),
+        0.3583,
+    ),
+}
+
+
+@needs_recordings
+@pytest.mark.parametrize("label", list(WORKLOOP_RESULTS))
+def test_workloop_results_are_solved_with_the_stated_work_and_rmse(label):
+    model, fitted, work_mJ, rmse_N = WORKLOOP_RESULTS[label]
+    script = _script()
+    elements = mj.load_params(PARAMS, model="h")
+    rec, trial, subject = script.recording_trial(
+        WLR, "workloop.ddf", elements, gear_ratio=script.GEAR_RATIO, centre=False
+    )
+    measured = analyze_workloop(
+        rec.time_s,
+        rec.length_mm,
+        rec.force_N,
+        cycle_frequency_Hz=28.0,
+        cycles=script.CYCLES,
+        convention="workloopr",
+    )
+    first, last = measured.boundaries[script.CYCLES[0] - 1], measured.boundaries[script.CYCLES[-1]]
+    params = mj.load_params(None, model=model)
+    values = mj.params.params_to_values(params)
+    start = {k: v for k, v in mj.params.params_to_values(elements).items() if k in values}
+    if model in script.HISTORY_AMPLITUDES:
+        amplitudes = script.HISTORY_AMPLITUDES[model]
+        start |= {k: script.HISTORY_START_FRACTION * values[k] for k in amplitudes}
+    params = mj.params.with_values(params, start | fitted)
+    # ``simulated`` raises SolverError where the check simulation is not solved.
+    model_force = script.simulated(model, params, script.cut(trial, last + 1), subject)
+    force = np.concatenate([model_force, rec.force_N[last + 1 :]])
+    loop = analyze_workloop(
+        rec.time_s,
+        rec.length_mm,
+        force,
+        cycle_frequency_Hz=28.0,
+        cycles=script.CYCLES,
+        convention="workloopr",
+    )
+    # Half a unit of the tutorial's last digit, and as much again for the constants' 6 digits.
+    assert [c.work_J * 1e3 for c in loop.cycles] == pytest.approx(work_mJ, abs=0.001)
+    span = slice(first, last + 1)
+    rmse = float(np.sqrt(np.mean((force[span] - rec.force_N[span]) ** 2)))
+    assert rmse == pytest.approx(rmse_N, abs=0.0001)
