@@ -36,8 +36,9 @@ from muscle_jax.protocols import Protocol, check_protocol
 #: Default integration step (s). Halving it moves no force sample of the paper's protocols by more
 #: than 0.5 % F_o for any model (docs/numerics.md; ``python benchmarks/convergence.py``).
 DEFAULT_DT = 1e-4
-#: Safeguarded Newton iterations per step, warm-started from the previous step's root.
-NEWTON_ITERATIONS = 4
+#: Most safeguarded Newton iterations per step, warm-started from the previous step's root; the
+#: loop ends once every contraction of the batch has converged (docs/numerics.md).
+NEWTON_ITERATIONS = 8
 #: CE steps per rematerialised chunk of the scan (a whole number of samples, at least one): 5
 #: samples at the default ``dt`` and 1 kHz sampling. Of 10-200 steps, 20-100 made value and
 #: gradient cheapest at batches 16 to 1024 (docs/numerics.md, "Checkpointing").

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -52,9 +53,12 @@ from muscle_jax.params import (
 )
 
 #: A tendon far stiffer than any (SEE strain at F_o 3e-8 for rat_gm), and one at the stiff end
-#: of the physical range, which the default dt does not solve on the fastest ramp.
+#: of the physical range, which dt = 1 ms does not solve on the fastest ramp (the default dt
+#: does, with up to ``NEWTON_ITERATIONS`` = 8 per step; with 4 it did not).
 RIGID_SEE_S = 1e10
 STIFF_SEE_S = 1.2e6
+#: The step (s) at which ``STIFF_SEE_S`` is not solved on the -60 mm/s ramp.
+COARSE_DT = 1e-3
 
 
 def _simulate_traced(model, params, protocol, **options):
@@ -89,11 +93,12 @@ def test_rigid_tendon_traced_is_flagged(model, default_params):
     trace = _simulate_traced(model, p, mj.isokinetic(ramp, muscle=p.muscle))
     status = mj.solver_status(trace)
     assert not status.converged and status.contraction == 0 and status.failed == 1
-    # The first failure is in the ramp (before it the CE is still: the rigid SEE holds), with a
-    # residual above the tolerance; the forces there are what the issue reported.
-    assert ramp.start <= status.time <= ramp.start + ramp.duration
+    # The first failure is where the CE must follow the MTC's velocity: in the ramp or at its
+    # end, one sample after it at most (before the ramp the CE is still: the rigid SEE holds),
+    # with a residual above the tolerance; the forces there are what the issue reported.
+    assert ramp.start <= status.time <= ramp.end + 1e-3 + 1e-9
     assert status.residual > STATUS_TOLERANCE * p.muscle.F_o
-    with pytest.raises(mj.SolverError, match=r"^contraction 0: .* at t = 0\.1\d* s"):
+    with pytest.raises(mj.SolverError, match=r"^contraction 0: .* at t = 0\.(1\d*|20\d*) s"):
         status.check()
 
 
@@ -101,10 +106,22 @@ def test_stiff_tendon_in_range_is_flagged(default_params):
     p = with_values(default_params["h"], {"see_s": STIFF_SEE_S})
     check_params(mj.MODELS["h"], p)  # in its physical range: the status must say it
     ramps = [mj.Ramp(-27.0), mj.Ramp(-60.0)]
-    result = mj.isokinetic_sweep("h", p, ramps)
+    result = mj.isokinetic_sweep("h", p, ramps, dt=COARSE_DT)
     assert not result.status.converged
     assert result.status.contraction == "ramp -60 mm/s" and not result.status.clipped
+    assert result.status.residual > STATUS_TOLERANCE * p.muscle.F_o
     assert np.all(np.asarray(result.traces.status)[0] == SOLVED)
+
+
+def test_stiff_tendon_in_range_is_solved_at_the_default_dt(default_params):
+    """The fastest ramp that 4 Newton iterations per step left unsolved at the default dt: 8
+    solve it."""
+    p = with_values(default_params["h"], {"see_s": STIFF_SEE_S})
+    ramps = [mj.Ramp(-60.0)]
+    assert not mj.isokinetic_sweep("h", p, ramps, iterations=4).status.converged
+    result = mj.isokinetic_sweep("h", p, ramps)
+    assert result.status.converged
+    assert np.all(np.asarray(result.traces.residual) <= STATUS_TOLERANCE * p.muscle.F_o)
 
 
 def test_sweep_names_the_failing_member_of_a_batch(default_params):
@@ -144,8 +161,11 @@ def test_predict_and_a_fits_final_evaluation_carry_the_status(default_params):
     # Padding never fails: the record is zero there.
     assert np.all(np.asarray(stiff.status)[np.asarray(batch.mask) == 0] == SOLVED)
     assert evaluate("h", p, [batch], ["see_s"]).solver.converged
-    # The free constant's value is simulated in every trial.
-    stiff_fit = evaluate("h", with_values(p, {"see_s": STIFF_SEE_S}), [batch], ["see_s"])
+    # The free constant's value is simulated in every trial: solved at dt = 1 ms with the
+    # dataset's constants, not with a stiff tendon.
+    assert evaluate("h", p, [batch], ["see_s"], dt=COARSE_DT).solver.converged
+    stiff_p = with_values(p, {"see_s": STIFF_SEE_S})
+    stiff_fit = evaluate("h", stiff_p, [batch], ["see_s"], dt=COARSE_DT)
     assert not stiff_fit.solver.converged
     assert stiff_fit.solver.contraction == f"trial {batch.ids[0]}"
     with pytest.raises(mj.ParameterError, match="fitted constants: key 'see_s'"):
@@ -213,25 +233,37 @@ def test_a_value_outside_its_physical_range_is_named(tmp_path, key, value, messa
 # --- the command line ---------------------------------------------------------------------------
 
 
-#: The reference dataset's subjects set their own see_s; in range, activation this fast is not
-#: solved at dt = 1 ms (where the stimulation ends).
-FAST = {"tau_rise": 1.1e-4, "tau_decay": 1.1e-4}
-ON_DATA = ["--data", "data/rat_gm", "--trials", "m1_ramp_-60", "--dt", "0.001"]
+COARSE = ["--dt", f"{COARSE_DT:g}"]
+ON_DATA = ["--trials", "m1_ramp_-60", *COARSE]
+
+
+def _dataset_without_see_s(folder):
+    """A copy of data/rat_gm whose subjects do not set ``see_s`` (each sets its own, which would
+    override the parameter file's), at ``folder``."""
+    shutil.copytree("data/rat_gm", folder)
+    manifest = folder / "manifest.json"
+    info = json.loads(manifest.read_text())
+    for constants in info["subjects"].values():
+        del constants["see_s"]
+    manifest.write_text(json.dumps(info))
+    return folder
 
 
 @pytest.mark.parametrize(
-    ("command", "values"),
+    ("command", "on_data"),
     [
-        (["simulate", "--model", "h", "--velocity", "-60"], {"see_s": STIFF_SEE_S}),
-        (["sweep", "--model", "h", "--velocities", "-60,-27"], {"see_s": STIFF_SEE_S}),
-        (["predict", "--model", "h", *ON_DATA], FAST),
-        (["fit", "--model", "h", *ON_DATA, "--free", "fv_k", "--steps", "1"], FAST),
+        (["simulate", "--model", "h", "--velocity", "-60", *COARSE], False),
+        (["sweep", "--model", "h", "--velocities", "-60,-27", *COARSE], False),
+        (["predict", "--model", "h", *ON_DATA], True),
+        (["fit", "--model", "h", *ON_DATA, "--free", "fv_k", "--steps", "1"], True),
     ],
     ids=["simulate", "sweep", "predict", "fit"],
 )
-def test_command_refuses_an_unsolved_result(tmp_path, capsys, command, values):
+def test_command_refuses_an_unsolved_result(tmp_path, capsys, command, on_data):
     params = tmp_path / "stiff.json"
-    params.write_text(json.dumps({"base": "rat_gm", "values": values}))
+    params.write_text(json.dumps({"base": "rat_gm", "values": {"see_s": STIFF_SEE_S}}))
+    if on_data:
+        command = [*command, "--data", str(_dataset_without_see_s(tmp_path / "data"))]
     out = tmp_path / "out"
     status = main([*command, "--params", str(params), "--out", str(out)])
     captured = capsys.readouterr()
@@ -253,7 +285,7 @@ def test_reproduce_refuses_an_unsolved_result(tmp_path, capsys, monkeypatch):
         lambda source, *, model: with_values(stiff(source, model=model), {"see_s": STIFF_SEE_S}),
     )
     out = tmp_path / "out"
-    assert main(["reproduce", "--out", str(out)]) == 2
+    assert main(["reproduce", *COARSE, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "force balance is not solved" in err[0]
     assert not out.exists()
