@@ -3,7 +3,8 @@
 For each model and step ``dt``, the largest change of any force sample (N and % F_o) when ``dt`` is
 halved, over all of the paper's ramps and their isometric references; and the largest difference
 between float32 and float64 at the default ``dt``, and between a few Newton iterations per step
-and 40. Prints a Markdown table; ``--json`` prints JSON.
+(1, 2, 3, the previous maximum 4 and ``NEWTON_ITERATIONS``) and 40. Prints a Markdown table;
+``--json`` prints JSON.
 
     python benchmarks/convergence.py [--json]
 """
@@ -23,6 +24,8 @@ from muscle_jax.simulate import DEFAULT_DT, NEWTON_ITERATIONS
 
 FIGURES = ("fig2", "fig3", "fig4", "fig5a", "fig5b")
 STEPS = (5e-4, 2.5e-4, 1e-4, 5e-5)
+#: The most Newton iterations per step before ``NEWTON_ITERATIONS`` became 8.
+PREVIOUS_ITERATIONS = 4
 
 
 def _forces(model, params, ramps, dt, dtype=jnp.float64, iterations=NEWTON_ITERATIONS):
@@ -45,7 +48,7 @@ def study() -> dict:
         f32 = _forces(model, params, ramps, DEFAULT_DT, jnp.float32)
         worst32 = float(np.max(np.abs(f32 - forces[DEFAULT_DT])))
         newton = {}
-        for n in (1, 2, 3, NEWTON_ITERATIONS):
+        for n in sorted({1, 2, 3, PREVIOUS_ITERATIONS, NEWTON_ITERATIONS}):
             worst_n = float(
                 np.max(
                     np.abs(
