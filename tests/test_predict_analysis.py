@@ -191,11 +191,11 @@ def test_no_analysis_files_without_a_work_loop_twitch_or_tetanus(capsys, tmp_pat
 
 
 def test_an_unsolved_prediction_writes_no_analysis(capsys, tmp_path, dataset):
-    """Constants whose force balance does not solve (activation far faster than the 1 ms
-    step): exit 2, one line, nothing written, analysis included."""
-    params = tmp_path / "fast.json"
-    fast = {"tau_rise": 1.1e-4, "tau_decay": 1.1e-4}
-    params.write_text(json.dumps({"base": "rat_gm", "values": fast}))
+    """Constants whose force balance does not solve (a tendon at the stiff end of its physical
+    range, ``see_s`` = 1.2e6 N/mm^2, at the 1 ms step): exit 2, one line, nothing written,
+    analysis included."""
+    params = tmp_path / "stiff.json"
+    params.write_text(json.dumps({"base": "rat_gm", "values": {"see_s": 1.2e6}}))
     out = tmp_path / "out"
     argv = ["predict", "--model", "h", "--params", str(params), "--data", str(dataset)]
     rc = main([*argv, "--dt", str(DT), "--out", str(out)])

@@ -171,12 +171,15 @@ def test_simulate_tetanus_prints_its_timing(tmp_path):
 
 
 def test_an_unsolved_pulse_protocol_writes_nothing(tmp_path):
-    """A 10 Hz loop of 1 mm at dt 1 ms: the force balance is not solved as the stimulated CE
-    shortens fastest; ``require_solved`` refuses it before anything is written."""
+    """A 10 Hz loop of 1 mm at dt 1 ms with a tendon at the stiff end of its physical range
+    (``see_s`` = 1.2e6 N/mm^2): the force balance is not solved where the loop starts
+    (t = 0.101 s); ``require_solved`` refuses it before anything is written."""
+    params = tmp_path / "stiff.json"
+    params.write_text(json.dumps({"base": "rat_gm", "values": {"see_s": 1.2e6}}))
     out = tmp_path / "wl"
     status, stdout, stderr = run(
         "simulate --protocol workloop --model h --dt 0.001 --frequency 10 --cycles 2 "
-        f"--phase 0.25 --out {out}".split()
+        f"--phase 0.25 --params {params} --out {out}".split()
     )
     assert status == 2 and stdout == ""
     assert stderr.startswith(
