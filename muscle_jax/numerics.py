@@ -78,7 +78,8 @@ def solve_increasing(residual, x0, lo, hi, iterations: int, tolerance):
         ``hi`` (the bounded step). A clipped root follows the bound in its derivative, not the
         implicit function theorem, whose slope there would be meaningless (and, where the
         residual is flat, enormous).
-      iterations: fixed number of safeguarded Newton iterations (jit- and vmap-friendly).
+      iterations: most safeguarded Newton iterations; the loop ends sooner once every element of
+        a batch is within ``tolerance`` (jit- and vmap-friendly).
       tolerance: ``|residual|`` below which an iterate is final. Without it, rounding noise in
         the residual at the root can reorder the bracket and send the next iterate to a bisection
         point far from the root.

@@ -228,7 +228,8 @@ def simulate(
       params: the model's :class:`~muscle_jax.models.Params` (:func:`muscle_jax.load_params`).
       protocol: MTC length and stimulation (:mod:`muscle_jax.protocols`).
       dt: integration step (s); must divide the protocol's sample interval.
-      iterations: Newton iterations per step of the implicit CE solve.
+      iterations: most Newton iterations per step of the implicit CE solve (fewer where the
+        batch converges sooner).
       dtype: ``jnp.float64`` (default) or ``jnp.float32`` (docs/numerics.md gives its accuracy).
       remat_steps: CE steps per rematerialised chunk of the scan (rounded down to whole samples,
         at least one); 0 turns checkpointing off. Only the gradient's memory and time depend on

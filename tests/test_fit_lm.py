@@ -111,7 +111,7 @@ def test_lm_reaches_the_loss_lbfgs_reaches(noisy_fits):
     lm, lbfgs = noisy_fits["lm"], noisy_fits["lbfgs"]
     assert lm.converged and lbfgs.converged
     # Both stop within about ftol = 1e-10 (relative) of a minimum. The loss is only piecewise
-    # smooth (the fixed Newton iterations of the force balance and the ramp's corners), and the
+    # smooth (the bounded Newton iterations of the force balance and the ramp's corners), and the
     # two can stop on neighbouring smooth pieces whose minima differ by about 1e-9 of the loss
     # (on the ED fit of the benchmark: 1.0683896872 against 1.0683896858 N²); 1e-8 admits that,
     # while a fit stopped short of the minimum is off by far more (after two steps: see
