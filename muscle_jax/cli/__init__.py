@@ -4,8 +4,8 @@ force traces, and regenerate the paper's figures.
 A thin layer over the library, and the one place where the simulator and the fitting layer meet.
 Each command is a module of its own with ``add_parser(commands)`` and ``run(args)``:
 :mod:`~muscle_jax.cli.simulate`, :mod:`~muscle_jax.cli.sweep`, :mod:`~muscle_jax.cli.fit`,
-:mod:`~muscle_jax.cli.predict`, :mod:`~muscle_jax.cli.reproduce`, :mod:`~muscle_jax.cli.analyze` and
-:mod:`~muscle_jax.cli.import_`; the options they share are in :mod:`muscle_jax.cli.options`, the
+:mod:`~muscle_jax.cli.calibrate`, :mod:`~muscle_jax.cli.predict`, :mod:`~muscle_jax.cli.reproduce`,
+:mod:`~muscle_jax.cli.analyze` and :mod:`~muscle_jax.cli.import_`; the options they share are in :mod:`muscle_jax.cli.options`, the
 writing of their results in :mod:`muscle_jax.cli.output`. This module holds the parser and
 :func:`main`.
 
@@ -23,7 +23,7 @@ import io
 import sys
 from collections.abc import Sequence
 
-from muscle_jax.cli import analyze, fit, import_, predict, reproduce, simulate, sweep
+from muscle_jax.cli import analyze, calibrate, fit, import_, predict, reproduce, simulate, sweep
 from muscle_jax.cli.options import (
     PROG,
     REFERENCE_DATA,
@@ -49,6 +49,7 @@ COMMANDS = {
     "simulate": simulate,
     "sweep": sweep,
     "fit": fit,
+    "calibrate": calibrate,
     "predict": predict,
     "reproduce": reproduce,
     "import": import_,
