@@ -75,9 +75,10 @@ class PipelineStage:
     optimizer: str = "lbfgs"
     steps: int = 100
 
-    def free_for(self, model: str) -> tuple[str, ...] | None:
+    def free_for(self, model: str, where: str = "") -> tuple[str, ...] | None:
         """The constants this stage frees when the pipeline's target is ``model``; ``None`` where
-        the stage is skipped for it (a per-model ``free`` with no entry for H)."""
+        the stage is skipped for it (a per-model ``free`` with no entry for H). ``where`` starts
+        the error message (the file and the stage)."""
         if isinstance(self.free, tuple):
             return self.free
         if model in self.free:
@@ -85,7 +86,7 @@ class PipelineStage:
         if model == "h":
             return None
         raise PipelineError(
-            f"stage {self.name!r}: 'free' gives no constants for model {model!r}; "
+            f"{where or f'stage {self.name!r}'}: 'free' gives no constants for model {model!r}; "
             f'add "{model}": [...] to it'
         )
 
@@ -291,7 +292,7 @@ def check_pipeline(pipeline: Pipeline, model: str) -> None:
     ran = 0
     for i, stage in enumerate(pipeline.stages):
         where = _where(pipeline.source, i, stage.name)
-        free = stage.free_for(model)
+        free = stage.free_for(model, where)
         if free is None:
             continue
         ran += 1
@@ -316,20 +317,24 @@ def check_pipeline(pipeline: Pipeline, model: str) -> None:
         raise PipelineError(f"{pipeline.source}: no stage runs for model {model!r}")
 
 
-def stage_dataset(dataset: Dataset, stage: PipelineStage, free: Sequence[str]) -> Dataset:
+def stage_dataset(
+    dataset: Dataset, stage: PipelineStage, free: Sequence[str], where: str = ""
+) -> Dataset:
     """The trials a stage fits (:func:`~muscle_jax.datasets.select_trials`), refused where a
-    subject of them overrides one of the stage's free element constants."""
+    subject of them overrides one of the stage's free element constants; ``where`` starts the
+    error message (default: the stage's name)."""
+    where = where or f"stage {stage.name!r}"
     try:
         data = select_trials(dataset, stage.trials)
     except MuscleJaxError as exc:
-        raise PipelineError(f"stage {stage.name!r}: {exc}") from None
+        raise PipelineError(f"{where}: {exc}") from None
     for t in data.trials:
         sets = dataset.subjects.get(t.subject, {}) if t.subject is not None else {}
         overridden = sorted(set(sets) & set(free))
         if overridden:
             raise PipelineError(
-                f"stage {stage.name!r}: cannot fit {overridden[0]}: subject {t.subject!r} of "
-                f"trial {t.id!r} sets it in the manifest"
+                f"{where}: cannot fit {overridden[0]}: subject {t.subject!r} of trial {t.id!r} "
+                "sets it in the manifest"
             )
     return data
 
@@ -358,9 +363,10 @@ def plan(pipeline: Pipeline, dataset: Dataset, model: str) -> list[PlannedStage]
     fit; raises :class:`PipelineError` naming the stage."""
     check_pipeline(pipeline, model)
     planned = []
-    for stage in pipeline.stages:
-        free = stage.free_for(model)
-        data = None if free is None else stage_dataset(dataset, stage, free)
+    for i, stage in enumerate(pipeline.stages):
+        where = _where(pipeline.source, i, stage.name)
+        free = stage.free_for(model, where)
+        data = None if free is None else stage_dataset(dataset, stage, free, where)
         planned.append(PlannedStage(stage, stage.model_for(model), free, data))
     return planned
 

@@ -251,5 +251,7 @@ def run(args: argparse.Namespace) -> int:
             for name in stage["free"]:
                 se = _number(stage["stderr"][name])
                 print(f"    {name:>9} = {stage['values'][name]:12.6g}  +- {se}")
+            for name, why in stage["not_identifiable"].items():
+                print(f"    warning: {name} is not identifiable from these data: {why}")
         print("wrote " + ", ".join(str(f) for f in files))
     return 0
