@@ -127,8 +127,9 @@ class StageResult:
 @dataclass(frozen=True)
 class CalibrationResult:
     """What :func:`calibrate` returns: the target ``model``, each stage's result in order, the
-    final constants ``params`` (of the target model) and the solver status of the last stage
-    that ran (:attr:`FitResult.solver`, with the final constants on that stage's trials)."""
+    final constants ``params`` (of the target model), the solver status of the last stage that
+    ran (:attr:`FitResult.solver`: that stage's model with its fitted constants on its trials)
+    and the time it all took (s)."""
 
     model: str
     stages: tuple[StageResult, ...]
