@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -16,11 +17,13 @@ import muscle_jax as mj
 from fitting import fit, make_batches
 from fitting.pipeline import PipelineError, calibrate, load_pipeline, parse_pipeline
 from muscle_jax import cli
+from muscle_jax.cli import calibrate as calibrate_command
 from muscle_jax.cli.calibrate import report_text
 from muscle_jax.cli.options import REFERENCE_DATA
 from muscle_jax.datasets import load_dataset, select_trials
 from muscle_jax.models import Params
 from muscle_jax.params import params_to_values, with_values
+from muscle_jax.status import SolverStatus
 
 DT = 1e-3
 STEPS = 15
@@ -169,6 +172,23 @@ def test_cli_writes_what_the_library_returns(result, folder, tmp_path):
     skipped = {**doc, "stages": [doc["stages"][0], {"name": "history", "skipped": "no h entry"}]}
     assert "## Stage 2: history\n\nSkipped: no h entry." in report_text(skipped)
     assert "stage 2/2 history" in stderr
+
+
+def test_an_unsolved_stage_is_refused_and_nothing_written(result, folder, tmp_path, monkeypatch):
+    res, _ = result
+    first, second = res.stages
+    failed = SolverStatus(False, 1, "trial m1_ramp_8", 0.125, 0.5, False)
+    unsolved = dataclasses.replace(second, result=second.result._replace(solver=failed))
+    stand_in = dataclasses.replace(res, stages=(first, unsolved))
+    monkeypatch.setattr(calibrate_command, "calibrate", lambda *args, **kwargs: stand_in)
+    out = tmp_path / "cal"
+    status, stdout, stderr = run(["calibrate", str(folder / "pipeline.json"), "--out", str(out)])
+    assert status == 2 and stdout == "" and len(stderr.splitlines()) == 1
+    assert stderr.startswith(
+        "muscle-jax: error: nothing written: stage 'history': trial m1_ramp_8: the CE-SEE force "
+        "balance is not solved at t = 0.125 s"
+    )
+    assert not out.exists()
 
 
 def test_model_h_skips_the_history_stage_and_says_so(result, folder, dataset):
