@@ -239,11 +239,19 @@ REFUSALS = {
         lambda d: d["stages"][0].update(free=[]),
         "'free' is empty",
     ),
+    "a starting set of another model": (
+        lambda d: d.update(params="mh_table1"),
+        "built-in set 'mh_table1': a set for model 'mh', not 'ed'",
+    ),
     "no free constants for the model": (
         lambda d: d["stages"][1]["free"].pop("ed"),
         "stage 2 ('history'): 'free' gives no constants for model 'ed'",
     ),
 }
+
+
+#: The refusals of a run with ``--model ed``.
+FOR_ED = ("a starting set of another model", "no free constants for the model")
 
 
 @pytest.mark.parametrize("case", sorted(REFUSALS))
@@ -253,10 +261,8 @@ def test_refusals_are_one_line_exit_2_and_write_nothing(case, folder, tmp_path):
     path.write_text(json.dumps(edited(change)))
     (tmp_path / "start.json").write_text((folder / "start.json").read_text())
     out = tmp_path / "out"
-    argv = ["calibrate", str(path), "--out", str(out)]
-    if case == "no free constants for the model":
-        argv += ["--model", "ed"]
-    status, stdout, stderr = run(argv)
+    model = ["--model", "ed"] if case in FOR_ED else []
+    status, stdout, stderr = run(["calibrate", str(path), "--out", str(out), *model])
     assert status == 2
     assert stdout == "" and len(stderr.splitlines()) == 1
     assert message in stderr

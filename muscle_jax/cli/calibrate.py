@@ -36,7 +36,7 @@ from muscle_jax.datasets import load_dataset
 from muscle_jax.errors import SolverError
 from muscle_jax.files import write_text_atomic
 from muscle_jax.models import MODELS
-from muscle_jax.params import parameter_files, params_document, params_to_values
+from muscle_jax.params import load_params, parameter_files, params_document, params_to_values
 from muscle_jax.plotting import plot_fit, save_figure
 
 #: The files the command writes into its output folder.
@@ -166,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
     data_dir = args.data if args.data is not None else REFERENCE_DATA
     dataset = load_dataset(data_dir)
     stages = plan(pipeline, dataset, model)
+    load_params(pipeline.params, model=model)  # refused here, before the output folder is held
     for planned in stages:
         if planned.free is None or planned.data is None:
             continue
