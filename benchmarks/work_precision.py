@@ -386,6 +386,7 @@ def figure(results: dict[str, Any], path: Path = FIGURE) -> None:
     """Log-log error against wall time (batch :data:`TIMING_BATCH`) and against CE steps: a row
     per case, a line per model and scheme, a marker per dt, the documented accuracy dashed."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -409,6 +410,7 @@ def figure(results: dict[str, Any], path: Path = FIGURE) -> None:
         for ax, xlabel in zip(row, xlabels, strict=True):
             ax.axhline(results["documented_accuracy_pct_Fo"], color="grey", ls="--", lw=1)
             ax.set(xscale="log", yscale="log", xlabel=xlabel, ylabel="max |F - F_ref| (% F_o)")
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_title(name, fontsize=10)
         row[0].legend(fontsize=8)
     first = next(iter(cases.values()))
