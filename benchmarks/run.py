@@ -2,7 +2,8 @@
 
 Forward throughput and gradient cost of muscle_jax, and the same work done by the H and MH models
 written in NumPy and integrated by LSODA, by OpenSim's Millard muscle (if installed) and by a
-finite-difference least-squares fit of a NumPy ED model.
+finite-difference least-squares fit of a NumPy ED model; and the work-precision figures of
+``work_precision.py`` (``work_precision``).
 
     python benchmarks/run.py [--quick] [--json] [--out FILE] [--cores N]
 
@@ -36,6 +37,7 @@ import baseline_fit
 import baseline_scipy
 import jax
 import numpy as np
+import work_precision
 
 import fitting
 import muscle_jax as mj
@@ -789,6 +791,27 @@ def tables(r: dict) -> str:
             f"lbfgs: {f['speedup_lbfgs']:.2f}",
             "",
         ]
+    wp = r["work_precision_run"]
+    batch = wp["timing_batch"]
+    lines += [
+        f"Work-precision on the paper's ramps (benchmarks/work_precision.py, {wp['mode']}): "
+        f"largest force error against the same scheme at dt {wp['reference_dt_s']:g} s",
+        "",
+    ]
+    rows = [
+        _row(model, scheme, f"{dt:g}", f"{steps:,}", f"{seconds:.4g}", f"{error:.4f}")
+        for model, schemes in r["work_precision"].items()
+        for scheme, w in schemes.items()
+        for dt, steps, seconds, error in zip(
+            w["dt_s"],
+            w["ce_steps"],
+            w[f"seconds_batch_{batch}"],
+            w["max_error_pct_Fo"],
+            strict=True,
+        )
+    ]
+    header = ("model", "scheme", "dt (s)", "CE steps", f"s, batch {batch}", "max error (% F_o)")
+    lines += _table(header, rows)
     if r["skipped"]:
         lines += ["Skipped: " + "; ".join(r["skipped"]), ""]
     if r["notes"]:
@@ -869,6 +892,10 @@ def run(quick: bool) -> dict:
         )
     else:
         results["fit_large"] = bench_fit(large, 2, clock, mesh)
+    log("work-precision")
+    study = work_precision.study(quick)
+    results["work_precision"] = work_precision.summary(study)
+    results["work_precision_run"] = {k: v for k, v in study.items() if k != "cases"}
     results["runtime_s"] = time.perf_counter() - t0
     return results
 
