@@ -770,7 +770,8 @@ def test_cli_without_a_mapping_gives_the_same_dataset(tmp_path, capsys):
         ),
         pytest.param(
             ["--muscle", "x"],
-            "the command line: missing key(s) ['provenance', 'length_offset_mm'",
+            "--provenance TEXT, --length-offset MM, --trial LABEL:ID (one per trial): required "
+            "without --mapping MAP.json",
             id="options-incomplete",
         ),
         pytest.param(
