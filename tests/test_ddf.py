@@ -8,8 +8,11 @@ of the work loop's length. Malformed input: the three files of ``bad/``, edited 
 file, non-regular paths, and a hypothesis fuzz test over mutations of a good file.
 """
 
+import contextlib
+import io
 import math
 import os
+import shutil
 import signal
 from pathlib import Path
 
@@ -495,3 +498,42 @@ def test_mutated_file_reads_or_is_refused_in_one_line(tmp_path, data):
     assert len(rec.pulse_onsets_s) == len(rec.pulse_widths_s)
     assert np.all(np.isfinite(rec.pulse_onsets_s)) and np.all(rec.pulse_widths_s > 0)
     assert set(np.unique(rec.stim)) <= {0, 1}
+
+
+@settings(
+    max_examples=40,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(data=_mutations())
+def test_mutated_file_imports_or_exits_2_in_one_line_writing_nothing(tmp_path, data):
+    """``muscle-jax import`` of a mutated file: a dataset, or exit 2 with one line on stderr that
+    names the file, no traceback, and no output folder."""
+    from muscle_jax.cli import main
+
+    path = tmp_path / "fuzz.ddf"
+    path.write_bytes(data)
+    out = tmp_path / "out"
+    shutil.rmtree(out, ignore_errors=True)
+    with (
+        contextlib.redirect_stderr(io.StringIO()) as err,
+        contextlib.redirect_stdout(io.StringIO()),
+    ):
+        code = main(["import", str(path), "--out", str(out)])
+    lines = err.getvalue().strip().splitlines()
+    if code == 0:
+        assert (out / "manifest.json").is_file()
+        return
+    assert code == 2 and "Traceback" not in err.getvalue()
+    assert len(lines) == 1 and lines[0].startswith(f"muscle-jax: error: {path}: "), lines
+    assert not out.exists()
+
+
+def test_the_fuzz_base_file_imports(tmp_path, capsys):
+    """The CLI fuzz test's base file gives a dataset, so that a refusal is the mutation's."""
+    from muscle_jax.cli import main
+
+    out = tmp_path / "out"
+    assert main(["import", str(_write(tmp_path, SHORT)), "--out", str(out)]) == 0
+    assert (out / "manifest.json").is_file()
