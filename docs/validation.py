@@ -21,6 +21,7 @@ every trial of both files with each model's fitted constants and tabulates:
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -84,7 +85,9 @@ def _command(argv: list[str]) -> str:
 
 
 def _relative(path: Path) -> str:
-    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+    """``path`` relative to the project root, from which the commands run (``../shared/...`` for
+    the recordings), so that the commands the report prints name no folder of this machine."""
+    return os.path.relpath(path, ROOT)
 
 
 def import_files(reuse: bool) -> dict[float, tuple[Path, str]]:
@@ -92,7 +95,7 @@ def import_files(reuse: bool) -> dict[float, tuple[Path, str]]:
     out = {}
     for speed, (export, mapping, _, _) in FILES.items():
         folder = OUT / f"hl-{speed:g}mm-s"
-        argv = ["import", str(EXTERNAL / export), "--mapping", _relative(MAPPINGS / mapping)]
+        argv = ["import", _relative(EXTERNAL / export), "--mapping", _relative(MAPPINGS / mapping)]
         argv += ["--out", _relative(folder), "--force"]
         out[speed] = (folder, "muscle-jax " + " ".join(argv) if reuse else _command(argv))
     return out
