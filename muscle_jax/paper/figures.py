@@ -20,8 +20,8 @@ from muscle_jax.paper.findings import (
     AMPLITUDE_RAMPS,
     H_SETTLE_S,
     H_SETTLED,
-    _amplitude_name,
     _depression,
+    amplitude_effect,
     permanent_term,
 )
 from muscle_jax.paper.runs import LABEL, MODEL_ORDER, RampRun, TrialRun
@@ -178,13 +178,7 @@ def figure_4(fig4: dict[str, dict[str, RampRun]], amp: dict[str, dict[str, RampR
         ax.legend(loc="lower left", fontsize="x-small")
     for model in ("mh", "ed"):
         for kind, (velocity, amplitudes) in AMPLITUDE_RAMPS.items():
-            effect = [
-                abs(
-                    amp[model][_amplitude_name(velocity, a)].row.force_after_N
-                    - amp[model][_amplitude_name(velocity, a)].row.force_isometric_after_N
-                )
-                for a in amplitudes
-            ]
+            effect = amplitude_effect(amp[model], velocity, amplitudes)
             what = "depression" if kind == "shortening" else "enhancement"
             ax_amp.plot(
                 amplitudes,

@@ -136,6 +136,18 @@ def finding_2(fig3: dict[str, dict[str, RampRun]], F_o: dict[str, float]) -> Fin
     )
 
 
+def amplitude_effect(
+    runs: dict[str, RampRun], velocity: float, amplitudes: Sequence[float]
+) -> list[float]:
+    """The history effect after each ramp of ``velocity`` (mm/s) and the given ``amplitudes``
+    (mm): ``|F_after - F_isometric_after|`` (N), the depression or enhancement of Fig. 4C."""
+    effect = []
+    for a in amplitudes:
+        row = runs[_amplitude_name(velocity, a)].row
+        effect.append(abs(row.force_after_N - row.force_isometric_after_N))
+    return effect
+
+
 def finding_3(amp: dict[str, dict[str, RampRun]], F_o: dict[str, float]) -> Finding:
     """MH and ED: at one velocity, depression grows with the amplitude of shortening and
     enhancement with the amplitude of stretch, by more than 0.5 % ``F_o`` per step."""
@@ -144,13 +156,7 @@ def finding_3(amp: dict[str, dict[str, RampRun]], F_o: dict[str, float]) -> Find
     holds = True
     for model in ("mh", "ed"):
         for kind, (velocity, amplitudes) in AMPLITUDE_RAMPS.items():
-            effect = [
-                abs(
-                    amp[model][_amplitude_name(velocity, a)].row.force_after_N
-                    - amp[model][_amplitude_name(velocity, a)].row.force_isometric_after_N
-                )
-                for a in amplitudes
-            ]
+            effect = amplitude_effect(amp[model], velocity, amplitudes)
             holds = holds and bool(np.all(np.diff(effect) > AMPLITUDE_STEP_MIN * F_o[model]))
             what = "depression" if kind == "shortening" else "enhancement"
             for a, e in zip(amplitudes, effect, strict=True):
