@@ -94,6 +94,7 @@ def fit(
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
     mesh: Mesh | None = None,
+    non_negative: Sequence[str] = (),
 ) -> FitResult:
     """Fit the constants named in ``free`` (all others fixed at ``params``) to ``batches``.
 
@@ -124,6 +125,9 @@ def fit(
       mesh: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis: every batch's trials are split
         across its devices (:mod:`muscle_jax.sharding`; on several hosts every process runs the
         same ``fit`` call, docs/scaling.md).
+      non_negative: free constants without a sign class of their own (``A``-``D``) to keep
+        positive in this fit, by ``value = exp(z)`` (:func:`fitting.transforms.make_transform`);
+        each must start positive.
     """
     m = resolve_model(model)
     free = tuple(free)
@@ -153,8 +157,8 @@ def fit(
     if mesh is not None:
         check_mesh(mesh)
     start_values = [params_to_values(params)[n] for n in free]
-    transform = make_transform(free, start_values)
     try:
+        transform = make_transform(free, start_values, tuple(non_negative))
         z0 = transform.to_z(start_values)
     except ValueError as exc:
         raise MuscleJaxError(str(exc)) from None

@@ -8,7 +8,12 @@ previous stages found:
   its peak force), as the paper fitted its time constants.
 - ED: the kernel amplitudes ``A``-``D`` from a single shortening contraction with the decay rates
   fixed (the Fig. 5A ramp: shortening with a long after-period shows both the transient and the
-  permanent terms), then ``xi_ec`` from a single eccentric contraction.
+  permanent terms), then ``xi_ec`` from a single eccentric contraction. The amplitudes are kept
+  positive (``value = exp(z)``), so that the kernel of Eq 8,
+  ``K(tau) = D + C exp(c tau) + B exp(b tau) + A exp(a tau)``, is positive and falling for every
+  ``tau >= 0``: a length step's effect on force fades without changing sign. Unconstrained, the
+  fit found ``B < 0`` with ``K < 0`` from about 5 to 28 ms (a shortening step briefly raised
+  force), and ``B``, ``C`` correlated at -0.99 (docs/model.md, choice 15).
 
 With a dataset of several muscles, a stage uses the matching trial of every muscle.
 """
@@ -27,12 +32,14 @@ from muscle_jax.errors import MuscleJaxError
 
 @dataclass(frozen=True)
 class Stage:
-    """One stage of a recipe: which constants, fitted to which trials, normalised or not."""
+    """One stage of a recipe: which constants, fitted to which trials, normalised or not, and
+    which of them are kept positive (``non_negative``, :func:`fitting.optimize.fit`)."""
 
     name: str
     free: tuple[str, ...]
     select: Callable[[Trial], bool]
     normalise: bool
+    non_negative: tuple[str, ...] = ()
 
 
 def _role(role: str) -> Callable[[Trial], bool]:
@@ -63,7 +70,13 @@ PAPER_RECIPES: dict[str, tuple[Stage, ...]] = {
         Stage("T_ec from a stretch with after-phase", ("T_ec",), _stretch_with_after_phase, True),
     ),
     "ed": (
-        Stage("A-D from a shortening contraction", ("A", "B", "C", "D"), _long_shortening, False),
+        Stage(
+            "A-D from a shortening contraction",
+            ("A", "B", "C", "D"),
+            _long_shortening,
+            False,
+            non_negative=("A", "B", "C", "D"),
+        ),
         Stage("xi_ec from an eccentric contraction", ("xi_ec",), _stretch_with_after_phase, False),
     ),
 }
@@ -133,6 +146,7 @@ def run_recipe(
             progress=progress,
             checkpoint=checkpoints[i],
             resume=resume,
+            non_negative=stage.non_negative,
             **fit_options,
         )
         results.append(result)

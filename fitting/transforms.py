@@ -8,7 +8,9 @@ Per constant, by the sign its name requires (:mod:`muscle_jax.params`):
   a fraction that starts at a bound (0, the published model) starts the fit at
   :data:`FRACTION_MARGIN` from it;
 - any other constant (amplitudes such as ``A``-``D``, slopes of Eq 6): ``value = scale z`` with
-  ``scale`` the magnitude of its starting value (1 if that is zero), so that ``z`` is of order 1.
+  ``scale`` the magnitude of its starting value (1 if that is zero), so that ``z`` is of order 1;
+  unless the fit names it in ``non_negative`` (as the paper recipe does ED's kernel amplitudes,
+  :mod:`fitting.recipes`): then ``value = exp(z)``, kept positive like the constants above.
 
 The logarithmic maps make a relative change of a constant one unit of ``z`` whatever its size.
 """
@@ -87,13 +89,21 @@ def _slope(kind: str, value: float, scale: float) -> float:
     return value
 
 
-def make_transform(names, start_values) -> Transform:
-    """The transform for free constants ``names`` starting at ``start_values``."""
+def make_transform(names, start_values, non_negative=()) -> Transform:
+    """The transform for free constants ``names`` starting at ``start_values``; the names in
+    ``non_negative`` (which must be free and of no other sign class) are mapped by ``exp`` too,
+    whatever their kind."""
+    stray = [n for n in non_negative if n not in names]
+    if stray:
+        raise ValueError(f"non_negative names {stray}, which are not free constants")
+    signed = [n for n in non_negative if n in NEGATIVE or n in FRACTION]
+    if signed:
+        raise ValueError(f"non_negative names {signed}, which have a sign class of their own")
     kinds, scales = [], []
     for name, v in zip(names, start_values, strict=True):
         if name in NEGATIVE:
             kinds.append("negative")
-        elif name in POSITIVE or name in NON_NEGATIVE:
+        elif name in POSITIVE or name in NON_NEGATIVE or name in non_negative:
             kinds.append("positive")
         elif name in FRACTION:
             kinds.append("fraction")

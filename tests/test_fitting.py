@@ -245,6 +245,20 @@ def test_mh_permanent_fraction_is_recovered_from_the_published_start(default_par
     assert result.rmse_N < 1e-4
 
 
+def test_non_negative_names_are_mapped_by_exp_and_others_stay_linear():
+    t = make_transform(["A", "B", "f_ec"], [2.0, 0.5, 24.0], non_negative=("A", "B"))
+    assert t.kinds == ("positive", "positive", "linear")
+    z = t.to_z([2.0, 0.5, 24.0])
+    np.testing.assert_allclose(z, [np.log(2.0), np.log(0.5), 1.0])
+    assert np.all(np.asarray(t.to_values(jnp.array([-40.0, -5.0, -3.0])))[:2] > 0)
+    with pytest.raises(ValueError, match="must be positive"):
+        t.to_z([2.0, -0.5, 24.0])
+    with pytest.raises(ValueError, match="not free constants"):
+        make_transform(["A"], [1.0], non_negative=("B",))
+    with pytest.raises(ValueError, match="sign class of their own"):
+        make_transform(["T_ec"], [-6.0], non_negative=("T_ec",))
+
+
 def test_fraction_transform_round_trips_and_keeps_inside_the_bounds():
     t = make_transform(["p_ec", "p_co"], [0.25, 0.0])
     z = t.to_z([0.25, 0.0])
