@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 import muscle_jax as mj
@@ -81,6 +82,18 @@ def test_table2_values_as_published():
 def test_ed_default_keeps_table2_decay_rates():
     h = mj.load_params("ed_default").history
     assert (h.a, h.b, h.c) == (-5.47, -137.6, -526.5)
+
+
+def test_ed_default_kernel_is_positive_and_falling_at_every_delay():
+    """The Eq 8 kernel of the default set, summed term by term on delays from 1 us to 10 s: a
+    length step's effect on force fades without changing sign (the fit keeps A-D positive)."""
+    h = mj.load_params("ed_default").history
+    tau = np.concatenate([[0.0], np.logspace(-6, 1, 2000)])
+    terms = [(h.A, h.a), (h.B, h.b), (h.C, h.c)]
+    K = h.D + sum(amp * np.exp(rate * tau) for amp, rate in terms)
+    assert np.all(K > 0)
+    assert np.all(np.diff(K) <= 0)
+    assert min(h.A, h.B, h.C, h.D) >= 0
 
 
 def test_table3_morphometrics_as_published():
