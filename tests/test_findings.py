@@ -1,9 +1,15 @@
-"""The seven findings of the paper (model spec §7), each on the default parameter sets."""
+"""The seven findings of the paper (model spec §7), each on the default parameter sets, the
+point at which the paper reads the isokinetic force (the CE at ``l_oce``), and each finding's
+criterion at the paper's own number."""
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 import muscle_jax as mj
+from muscle_jax.paper import findings
+from muscle_jax.paper.runs import RampRun, ce_length_from_force, optimum_crossing
 
 FIG3 = list(mj.paper_ramps("fig3").values())
 FIG4 = list(mj.paper_ramps("fig4").values())
@@ -18,22 +24,50 @@ def fig3(default_params):
     return {m: mj.isokinetic_sweep(m, default_params[m], FIG3).rows for m in ("h", "mh", "ed")}
 
 
-def test_1_hill_has_no_history(default_params):
-    """H: after a ramp, force returns to the isometric force at the new length and stays there.
+H_RAMPS = [mj.Ramp(-60.0, after=0.3), mj.Ramp(-27.0, after=0.3), mj.Ramp(8.0, after=0.3)]
 
-    The return after stretch has the time constant of the eccentric slope against the SEE
-    stiffness (about 45 ms with these constants), so "settled" is taken from 150 ms on.
-    """
-    p = default_params["h"]
-    ramps = [mj.Ramp(-60.0, after=0.3), mj.Ramp(-27.0, after=0.3), mj.Ramp(8.0, after=0.3)]
-    res = mj.isokinetic_sweep("h", p, ramps)
-    for i, r in enumerate(ramps):
-        diff = np.asarray(res.traces.F[i] - res.references.F[i])
+
+@pytest.fixture(scope="module")
+def hill_ramps(default_params):
+    res = mj.isokinetic_sweep("h", default_params["h"], H_RAMPS)
+    return [np.asarray(res.traces.F[i] - res.references.F[i]) for i in range(len(H_RAMPS))]
+
+
+def test_1_hill_settles_on_the_isometric_force_and_stays(hill_ramps, default_params):
+    """H: from 150 ms after a ramp to the end of stimulation, force is within 1 % F_o of the
+    isometric force at the new length."""
+    for r, diff in zip(H_RAMPS, hill_ramps, strict=True):
         settled = slice(round((r.end + 0.15) / 1e-3), round(r.stim_off / 1e-3) + 1)
-        assert np.max(np.abs(diff[settled])) < 0.01 * _fo(p), r
-        at_end = abs(diff[round(r.end / 1e-3)])
-        after_50ms = abs(diff[round((r.end + 0.05) / 1e-3)])
-        assert after_50ms < 0.5 * at_end, "the difference decays within about 50 ms"
+        assert np.max(np.abs(diff[settled])) < 0.01 * _fo(default_params["h"]), r
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="not reproduced with the rat GM elements: H's return time constant (CE force-velocity "
+    "slope against SEE stiffness) is 23 ms after shortening and 45 ms after stretch "
+    "(findings.return_time_constants; docs/reproduce.md)",
+)
+def test_1_hill_returns_within_50_ms(hill_ramps, default_params):
+    """The paper's claim: within about 50 ms of the ramp, H's force is back at the isometric force
+    (within 1 % F_o) and stays there."""
+    for r, diff in zip(H_RAMPS, hill_ramps, strict=True):
+        after = slice(round((r.end + 0.05) / 1e-3), round(r.stim_off / 1e-3) + 1)
+        assert np.max(np.abs(diff[after])) < 0.01 * _fo(default_params["h"]), r
+
+
+def test_1_return_time_constant_is_the_force_velocity_slope_against_the_see(default_params):
+    """Eqs 1 and 4 by hand: concentric slope of Hill's curve at v = 0, (1 + k) / (k v_max) F_o
+    per l_oce/s; eccentric slope (c_ec - 1) / b_ec; SEE stiffness u s (l_see - l_osee)^(u - 1)
+    at F_o."""
+    p = default_params["h"]
+    m = p.muscle
+    stretch = (m.F_o / m.see_s) ** (1 / m.see_u)
+    stiffness = m.see_u * m.see_s * stretch ** (m.see_u - 1)
+    co = (1 + m.fv_k) / (m.fv_k * m.fv_vmax) * m.F_o / m.l_oce / stiffness
+    ec = (m.fv_c_ec - 1) / m.fv_b_ec * m.F_o / m.l_oce / stiffness
+    tau = findings.return_time_constants(p)
+    assert tau["co"] == pytest.approx(co, rel=1e-6)
+    assert tau["ec"] == pytest.approx(ec, rel=1e-6)
 
 
 @pytest.mark.parametrize("model", ["mh", "ed"])
@@ -117,23 +151,124 @@ def test_5_ed_depression_turns_permanent_set_by_D(fig5a, default_params):
     assert diff[end] == pytest.approx(p.muscle.F_o * Q * p.history.D * dX_D, rel=0.1)
 
 
-def test_6_ed_traces_a_force_velocity_curve(fig3, default_params):
-    rows = sorted(fig3["ed"], key=lambda r: r.velocity_mm_s)
-    mid = np.array([r.force_mid_ramp_N for r in rows])
-    iso = np.array([r.force_isometric_after_N for r in rows])
-    assert np.all(np.diff(mid) > 0), "mid-ramp force rises with velocity"
-    assert mid[0] < 0.3 * iso[0], "fast shortening: far below isometric"
-    assert mid[-1] > 1.1 * iso[-1], "stretch: above isometric"
+def _at_optimum(trace, i, l_oce, ramp):
+    """Force (N) where the CE of contraction ``i`` reaches ``l_oce`` during ``ramp``."""
+    time = np.asarray(trace.time[i])
+    t = optimum_crossing(time, np.asarray(trace.l_ce[i]), l_oce, ramp.start, ramp.end)
+    return float(np.interp(t, time, np.asarray(trace.F[i])))
 
 
-def test_7_ed_overestimates_depression_at_high_shortening_velocity(fig3, default_params):
+@pytest.fixture(scope="module")
+def fig3_at_optimum(default_params):
+    out = {}
+    for m in ("mh", "ed"):
+        res = mj.isokinetic_sweep(m, default_params[m], FIG3)
+        l_oce = default_params[m].muscle.l_oce
+        out[m] = {r.velocity: _at_optimum(res.traces, i, l_oce, r) for i, r in enumerate(FIG3)}
+    return out
+
+
+def test_6_ed_traces_a_force_velocity_curve(fig3_at_optimum, default_params):
+    """ED's force with the CE at l_oce rises with velocity, below the isometric force at l_oce
+    (F_o plus the PEE's force at the optimum MTC length) in every shortening, above in every
+    stretch."""
+    m = default_params["ed"].muscle
+    iso = m.F_o + float(mj.elements.pee_force(m, mj.elements.optimum_mtc_length(m)))
+    velocity = sorted(fig3_at_optimum["ed"])
+    force = np.array([fig3_at_optimum["ed"][v] for v in velocity])
+    assert np.all(np.diff(force) > 0), "force at l_oce rises with velocity"
+    assert np.all(np.where(np.array(velocity) < 0, force < iso, force > iso))
+    assert force[0] < 0.3 * iso, "fast shortening: far below isometric"
+    assert force[-1] > 1.1 * iso, "stretch: above isometric"
+
+
+def test_7_ed_overestimates_depression_beyond_30_mm_s(fig3, fig3_at_optimum, default_params):
+    """The paper: ED overestimates depression at shortening faster than 30 mm/s. Against MH (the
+    model that follows the data there): ED's force at l_oce lower by more than 5 % F_o beyond
+    30 mm/s and not below it; after-period depression more than twice MH's after the fastest,
+    under 1.25 times after the slowest."""
     fo = _fo(default_params["ed"])
+    for v in (v for v in fig3_at_optimum["ed"] if v < 0):
+        gap = fig3_at_optimum["mh"][v] - fig3_at_optimum["ed"][v]
+        assert gap > 0.05 * fo if abs(v) > 30 else gap <= 0.05 * fo, (v, gap)
     ed = {r.velocity_mm_s: r for r in fig3["ed"]}
     mh = {r.velocity_mm_s: r for r in fig3["mh"]}
 
     def depression(row):
         return row.force_isometric_after_N - row.force_after_N
 
-    assert ed[-60.0].force_mid_ramp_N < mh[-60.0].force_mid_ramp_N - 0.05 * fo
     assert depression(ed[-60.0]) > 2 * depression(mh[-60.0])
     assert depression(ed[-8.0]) < 1.25 * depression(mh[-8.0])
+
+
+def test_optimum_crossing_of_hand_made_traces():
+    """Linear CE length traces with crossings between samples, found to rounding error."""
+    time = np.arange(0.0, 0.3 + 1e-9, 1e-3)
+    l_oce = 14.2
+    falling = l_oce - 20.0 * (time - 0.1637)  # crosses at 0.1637 s
+    assert optimum_crossing(time, falling, l_oce, 0.1, 0.2) == pytest.approx(0.1637, abs=1e-12)
+    vee = l_oce + 2.0 * (np.abs(time - 0.15) - 0.0247)  # crosses at 0.1253 and 0.1747 s
+    assert optimum_crossing(time, vee, l_oce, 0.1, 0.2) == pytest.approx(0.1253, abs=1e-12)
+    assert optimum_crossing(time, vee, l_oce, 0.15, 0.2) == pytest.approx(0.1747, abs=1e-12)
+    on_sample = l_oce + 5.0 * (time - 0.12)
+    assert optimum_crossing(time, on_sample, l_oce, 0.1, 0.2) == pytest.approx(0.12, abs=1e-12)
+    with pytest.raises(
+        ValueError, match=r"does not reach l_oce = 14\.2 mm between 0\.2 and 0\.3 s"
+    ):
+        optimum_crossing(time, falling, l_oce, 0.2, 0.3)
+
+
+def test_ce_length_from_force_is_the_models_own(default_params):
+    """Through the SEE and PEE, a simulated MTC force gives back the simulated CE length."""
+    p = default_params["h"]
+    ramp = mj.Ramp(-27.0)
+    tr = mj.simulate("h", p, mj.isokinetic(ramp, muscle=p.muscle))
+    active = slice(round(ramp.start / 1e-3), round(ramp.stim_off / 1e-3))
+    l_ce = ce_length_from_force(p.muscle, tr.l_m, tr.F)
+    np.testing.assert_allclose(l_ce[active], np.asarray(tr.l_ce)[active], atol=1e-9)
+
+
+def _gap_run(ramp, gap, l_oce=14.2):
+    """A RampRun whose force minus isometric reference is ``gap(t)`` (N), the CE crossing
+    ``l_oce`` at mid-ramp; the row carries what finding 7 reads."""
+    time = np.arange(0.0, ramp.t_end + 1e-9, 1e-3)
+    reference = np.full_like(time, 10.0)
+    trace = SimpleNamespace(time=time, F=reference + gap(time), l_ce=l_oce - (time - ramp.mid))
+    row = mj.SweepRow(ramp.velocity, ramp.amplitude, 0.0, 10.0 + gap(ramp.stim_off), 10.0)
+    return RampRun(ramp, row, trace, SimpleNamespace(time=time, F=reference), l_oce)
+
+
+@pytest.mark.parametrize("left", [0.009, 0.011])
+def test_finding_1_criterion_is_within_1_percent_50_ms_after_the_ramp(left, default_params):
+    """At the paper's 50 ms: a gap decaying to 0.9 % F_o there holds, to 1.1 % does not."""
+    assert findings.H_RETURN_S == 0.05 and findings.H_SETTLED == 0.01
+    p = default_params["h"]
+    ramp = mj.Ramp(-35.0, after=0.6)
+    fo = _fo(p)
+    rate = np.log(0.3 / left) / 0.05  # 30 % F_o at ramp end, ``left`` F_o 50 ms later
+
+    def gap(t):
+        return -fo * np.where(t < ramp.end, 0.3, 0.3 * np.exp(-rate * (t - ramp.end)))
+
+    result = findings.finding_1({"one": _gap_run(ramp, gap)}, p)
+    assert result.holds is (left < 0.01)
+    assert result.values["-35 mm/s largest from 50 ms on"] == pytest.approx(left * fo, rel=1e-9)
+    assert (result.reason == "") is result.holds
+
+
+@pytest.mark.parametrize("onset", [25.0, 35.0])
+def test_finding_7_criterion_has_the_papers_onset_of_30_mm_s(onset, default_params):
+    """ED's force at l_oce 2 N (17 % F_o) below MH's at every shortening (of -45, -27 and
+    -8 mm/s) faster than ``onset``: with the paper's 30 mm/s, a gap that starts at 25 mm/s (also
+    at -27 mm/s) fails the criterion, one that starts at 35 mm/s (-45 only) meets it."""
+    assert findings.ED_ONSET_MM_S == 30.0
+    fo = 11.5
+    runs = {"mh": {}, "ed": {}}
+    for v in (-45.0, -27.0, -8.0):
+        ramp = mj.Ramp(v)
+        below = abs(v) > onset
+        runs["mh"][v] = _gap_run(ramp, lambda t: -1.0 + 0.0 * t)
+        runs["ed"][v] = _gap_run(ramp, lambda t, b=below: (-3.0 if b else -1.0) + 0.0 * t)
+    fig3 = {m: {f"{v:+g}": r for v, r in runs[m].items()} for m in runs}
+    result = findings.finding_7(fig3, fo)
+    assert result.holds is (onset > 27.0)

@@ -40,7 +40,8 @@ def add_parser(commands) -> None:
         help="the paper's Figs 2-5, its seven findings and its Sect. 4.1 errors: report.md",
         description="Regenerate Ettema & Meijer's Figs 2-5 from the models (default parameter "
         "sets) and a dataset, check the paper's seven findings on them, and score each model "
-        "against the dataset's isokinetic trials at mid-ramp and in the after-period "
+        "against the dataset's isokinetic trials with the CE at optimum length during the ramp "
+        "and in the after-period "
         "(report.md and the figures' PNGs beside it).",
     )
     parser.add_argument(
@@ -101,6 +102,6 @@ def run(args: argparse.Namespace) -> int:
         held = sum(f.holds for f in report.findings)
         print(f"findings: {held} of {len(report.findings)} hold")
         for f in report.findings:
-            print(f"  {f.number}. {'holds' if f.holds else 'DOES NOT HOLD'}: {f.claim}")
+            print(f"  {f.number}. {'holds' if f.holds else 'NOT REPRODUCED'}: {f.claim}")
         print("wrote " + ", ".join(str(f) for f in files))
     return 0

@@ -11,8 +11,10 @@ Two kinds of content, kept apart:
 - **The models against a dataset** (Figs 2, 3b and the Sect. 4.1 table): every isokinetic trial
   simulated from its recorded MTC length and stimulation, with its subject's element constants
   (:func:`muscle_jax.subject_muscle`) and the model's default history constants. Errors are
-  ``|F_model - F_data|`` (N) at mid-ramp and just before stimulation ends, single samples, as
-  :class:`muscle_jax.SweepRow` takes them; in % ``F_o`` with the trial's own ``F_o``.
+  ``|F_model - F_data|`` (N) where the recorded CE reached ``l_oce`` during the ramp (its length
+  from the recorded force through the subject's SEE and PEE; forces interpolated to that time),
+  as the paper reads isokinetic force, and just before stimulation ends (a single sample, as
+  :class:`muscle_jax.SweepRow` takes it); in % ``F_o`` with the trial's own ``F_o``.
 
 Units: s, mm, N, mm/s; shortening negative.
 """
@@ -29,6 +31,7 @@ from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
 from muscle_jax.datasets import Dataset, Trial, subject_muscle
+from muscle_jax.elements import Muscle
 from muscle_jax.errors import DatasetError
 from muscle_jax.models import MODELS
 from muscle_jax.paper.figures import figure_2, figure_3, figure_4, figure_5a, figure_5b
@@ -50,7 +53,9 @@ from muscle_jax.paper.runs import (
     MODEL_ORDER,
     RampRun,
     TrialRun,
+    ce_length_from_force,
     isokinetic_trials,
+    optimum_crossing,
     run_ramps,
     run_trials,
 )
@@ -95,6 +100,7 @@ class Report:
                     "figure": f.figure,
                     "evidence": f.evidence,
                     "holds": bool(f.holds),
+                    "reason": f.reason,
                     "values": {k: float(v) for k, v in f.values.items()},
                 }
                 for f in self.findings
@@ -109,6 +115,19 @@ def _sample(trial: Trial, t: float) -> int:
     if not 0 <= k < len(time):
         raise DatasetError(f"trial {trial.id!r}: {t:g} s lies outside the recording")
     return k
+
+
+def _recorded_optimum(dataset: Dataset, trial: Trial, ramp: Ramp, base: Muscle) -> float:
+    """When the recorded muscle's CE reached its ``l_oce`` during the ramp (s): its CE length from
+    the recorded force through the subject's SEE and PEE, as the paper's experiments infer it."""
+    muscle = subject_muscle(dataset, trial, base)
+    l_ce = ce_length_from_force(muscle, trial.protocol.l_m, trial.force)
+    try:
+        return optimum_crossing(
+            trial.protocol.time, l_ce, float(muscle.l_oce), ramp.start, ramp.end
+        )
+    except ValueError as exc:
+        raise DatasetError(f"trial {trial.id!r}: {exc}") from None
 
 
 def _same_ramp(a: Ramp, b: Ramp) -> bool:
@@ -132,10 +151,15 @@ def fig2_runs(runs: Sequence[TrialRun]) -> tuple[str | None, list[TrialRun]]:
     return None, []
 
 
+def finding_text(f: Finding) -> str:
+    """One finding as the report states it: claim, evidence, verdict, and why, where it is not
+    reproduced."""
+    why = f" Why: {f.reason}" if f.reason else ""
+    return f"**Finding {f.number}.** {f.claim} — {f.evidence} **{f.verdict}.**{why}"
+
+
 def _findings_text(findings: Sequence[Finding]) -> str:
-    return "\n\n".join(
-        f"**Finding {f.number}.** {f.claim} — {f.evidence} **{f.verdict}.**" for f in findings
-    )
+    return "\n\n".join(finding_text(f) for f in findings)
 
 
 def _ramp_list(name: str) -> str:
@@ -195,10 +219,11 @@ def _data_note(dataset: Dataset) -> str:
                 f"matched them exactly would still show a mean absolute error of about "
                 f"{floor:.3f} N (SD sqrt(2/pi)) at single samples"
             )
+        name = LABEL.get(model, model)
+        others = " and ".join(LABEL[m] for m in MODEL_ORDER if m != model)
         text += (
-            f". {LABEL.get(model, model)}'s error is therefore the noise floor, not a validation; "
-            "the other models' errors measure how far they are from "
-            f"{LABEL.get(model, model)}, not from muscle."
+            f". {name}'s error is therefore the noise floor, not a validation; {others}'s "
+            f"errors measure how well they imitate {name}, not how well they describe muscle."
         )
     return text
 
@@ -270,7 +295,7 @@ def build_report(
             trial=t,
             ramp=r,
             F_o=float(subject_muscle(dataset, t, params["mh"].muscle).F_o),
-            mid=_sample(t, r.mid),
+            t_opt=_recorded_optimum(dataset, t, r, params["mh"].muscle),
             after=_sample(t, r.stim_off),
             F={m: simulated[m][t.id][0] for m in MODEL_ORDER},
             F_ref={m: simulated[m][t.id][1] for m in MODEL_ORDER},
@@ -285,12 +310,12 @@ def build_report(
     fig5a = {m: runs[m]["fig5a"]["-35 mm/s, long after-period"] for m in ("mh", "ed")}
     fig5b = {m: runs[m]["fig5b"] for m in MODEL_ORDER}
     findings = [
-        finding_1(fig5b["h"], F_o["h"]),
+        finding_1(fig5b["h"], params["h"]),
         finding_2(fig3, F_o),
         finding_3(amp, F_o),
         finding_4(fig4),
         finding_5(fig5a, params),
-        finding_6(fig3["ed"]),
+        finding_6(fig3["ed"], params["ed"]),
         finding_7(fig3, F_o["ed"]),
     ]
     subject, fig2 = fig2_runs(trial_runs)
@@ -334,7 +359,7 @@ def _markdown(
         [[str(f.number), f.claim, f.figure, f.verdict] for f in findings],
     )
     velocity_header = ["ramp velocity (mm/s)", "trials"]
-    velocity_header += [f"{LABEL[m]} mid-ramp (N)" for m in MODEL_ORDER]
+    velocity_header += [f"{LABEL[m]} at l_oce (N)" for m in MODEL_ORDER]
     velocity_header += [f"{LABEL[m]} after-period (N)" for m in MODEL_ORDER]
     velocity_rows = [
         [f"{row['velocity_mm_s']:+g}", f"{row['trials']:g}"]
@@ -370,8 +395,15 @@ def _markdown(
         "constants and the model's default history constants.",
         f"> {note}",
         f"## The seven findings ({held} of {len(findings)} hold)",
-        "Each is checked on this run's numbers by the criteria of `tests/test_findings.py`, and "
-        "stated in full beside the figure that shows it.",
+        "Each is checked on this run's numbers by the paper's own claim, with the criteria of "
+        "`tests/test_findings.py` (the paper's numbers where it gives one: 50 ms for finding 1, "
+        "30 mm/s for finding 7), and stated in full beside the figure that shows it; one that "
+        'fails reads "not reproduced" and says why. Isokinetic force is read, as in the paper, '
+        "where the CE reaches its optimum length `l_oce` during the ramp (interpolated between "
+        "samples); the after-period reference is the isometric contraction at the ramp's final "
+        'length with the same stimulation ("the isometric force at the new length"); the '
+        "force-velocity reference is the isometric force with the CE at `l_oce`, `F_o` plus the "
+        "PEE's force at the optimum MTC length.",
         summary,
         "## Fig. 2: force traces at -27 and +8 mm/s",
         "![Fig. 2](fig2.png)",
@@ -381,7 +413,9 @@ def _markdown(
         "returns to it is checked over a longer after-period in Fig. 5B (finding 1).",
         "## Fig. 3: force against ramp velocity",
         "![Fig. 3](fig3.png)",
-        "*Fig. 3.* Left: MTC force at mid-ramp; right: force just before stimulation ends, with "
+        "*Fig. 3.* Left: MTC force when the CE reaches `l_oce` during the ramp (for the data: "
+        "when the recorded muscle's did, every model read at that time); right: force just "
+        "before stimulation ends, with "
         "each model's purely isometric force at the same final length and time (dashed). "
         "(A) "
         + ctx.model_inputs('the ramps `paper_ramps("fig3")` (' + _ramp_list("fig3") + ")")
@@ -409,12 +443,14 @@ def _markdown(
         "## Fig. 5B: shortening and stretch, 600 ms after-period",
         "![Fig. 5B](fig5b.png)",
         "*Fig. 5B.* Force minus the isometric reference for H, MH and ED; grey band: ±1 % `F_o`, "
-        "from 150 ms after the ramp to the end of stimulation. "
+        'from 50 ms after the ramp (the paper\'s "within about 50 ms") to the end of '
+        "stimulation. "
         + ctx.model_inputs('the ramps `paper_ramps("fig5b")` (' + _ramp_list("fig5b") + ")"),
         shown(1),
         "## Errors against the reference data, after Sect. 4.1",
-        "Absolute difference between simulated and recorded force, |F_model - F_data|, at "
-        "mid-ramp and just before stimulation ends (single samples), over the dataset's "
+        "Absolute difference between simulated and recorded force, |F_model - F_data|, where "
+        "the recorded CE reached `l_oce` during the ramp (interpolated) and just before "
+        "stimulation ends (a single sample), over the dataset's "
         f"{ctx.trials} isokinetic trials; % `F_o` with each trial's own `F_o`. "
         + ctx.data_inputs(),
         error_table_text(table),

@@ -8,7 +8,7 @@ Units: s, mm, N, mm/s; shortening negative.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from muscle_jax.models import Params
 from muscle_jax.paper.findings import (
     AMPLITUDE_RAMPS,
-    H_SETTLE_S,
+    H_RETURN_S,
     H_SETTLED,
     _depression,
     amplitude_effect,
@@ -74,17 +74,19 @@ def figure_2(runs: Sequence[TrialRun], subject: str | None) -> Figure:
 
 
 def figure_3(defaults: dict[str, dict[str, RampRun]], runs: Sequence[TrialRun]) -> Figure:
-    """(A) mid-ramp and after-period force against ramp velocity for the default parameter
-    sets; (B) the same for the dataset: each trial (grey), the mean over muscles (black, SD
-    bars) and each model's mean over the same trials (lines)."""
+    """(A) force with the CE at ``l_oce`` during the ramp and force before stimulation ends
+    against ramp velocity for the default parameter sets; (B) the same for the dataset (read when
+    the recorded CE reached ``l_oce``, :attr:`TrialRun.t_opt`): each trial (grey), the mean over
+    muscles (black, SD bars) and each model's mean over the same trials (lines)."""
     fig = _figure(11.0, 8.0)
     (a_mid, a_after), (b_mid, b_after) = fig.subplots(2, 2)
     fig.suptitle("Fig. 3: isokinetic contractions")
     for model in MODEL_ORDER:
-        rows = sorted((r.row for r in defaults[model].values()), key=lambda r: r.velocity_mm_s)
+        ramp_runs = sorted(defaults[model].values(), key=lambda r: r.ramp.velocity)
+        rows = [r.row for r in ramp_runs]
         v = [r.velocity_mm_s for r in rows]
         style = {"color": COLOR[model], "marker": "o", "markersize": 3.5}
-        a_mid.plot(v, [r.force_mid_ramp_N for r in rows], label=LABEL[model], **style)
+        a_mid.plot(v, [r.force_at_optimum for r in ramp_runs], label=LABEL[model], **style)
         a_after.plot(v, [r.force_after_N for r in rows], label=LABEL[model], **style)
         a_after.plot(
             v,
@@ -94,19 +96,24 @@ def figure_3(defaults: dict[str, dict[str, RampRun]], runs: Sequence[TrialRun]) 
             linewidth=0.8,
             label=f"{LABEL[model]} isometric at final length",
         )
-    a_mid.set_title("(A) default parameter sets: force at mid-ramp", fontsize="medium")
+    a_mid.set_title("(A) default parameter sets: force with the CE at l_oce", fontsize="medium")
     a_after.set_title(
         "(A) default parameter sets: force before stimulation ends", fontsize="medium"
     )
 
     groups = _by_velocity(runs)
     velocities = list(groups)
-    for ax, attr in ((b_mid, "mid"), (b_after, "after")):
+    readers: dict[str, Callable[[TrialRun, np.ndarray], float]] = {
+        "optimum": lambda r, force: r.at_optimum(force),
+        "after": lambda r, force: float(force[r.after]),
+    }
+    for ax, attr in ((b_mid, "optimum"), (b_after, "after")):
+        read = readers[attr]
         for velocity, group in groups.items():
-            data = [r.force[getattr(r, attr)] for r in group]
+            data = [read(r, r.force) for r in group]
             ax.plot([velocity] * len(data), data, ".", color="0.65", markersize=4)
-        data_mean = [np.mean([r.force[getattr(r, attr)] for r in g]) for g in groups.values()]
-        data_sd = [np.std([r.force[getattr(r, attr)] for r in g]) for g in groups.values()]
+        data_mean = [np.mean([read(r, r.force) for r in g]) for g in groups.values()]
+        data_sd = [np.std([read(r, r.force) for r in g]) for g in groups.values()]
         ax.errorbar(
             velocities,
             data_mean,
@@ -118,7 +125,7 @@ def figure_3(defaults: dict[str, dict[str, RampRun]], runs: Sequence[TrialRun]) 
             label="reference data: mean ± SD over muscles (grey: each)",
         )
         for model in MODEL_ORDER:
-            mean = [np.mean([r.F[model][getattr(r, attr)] for r in g]) for g in groups.values()]
+            mean = [np.mean([read(r, r.F[model]) for r in g]) for g in groups.values()]
             ax.plot(velocities, mean, color=COLOR[model], label=LABEL[model])
             if attr == "after":
                 ref = [np.mean([r.F_ref[model][r.after] for r in g]) for g in groups.values()]
@@ -130,7 +137,7 @@ def figure_3(defaults: dict[str, dict[str, RampRun]], runs: Sequence[TrialRun]) 
                     linewidth=0.8,
                     label=f"{LABEL[model]} isometric at final length",
                 )
-    b_mid.set_title("(B) against the reference data: force at mid-ramp", fontsize="medium")
+    b_mid.set_title("(B) against the reference data: force with the CE at l_oce", fontsize="medium")
     b_after.set_title(
         "(B) against the reference data: force before stimulation ends", fontsize="medium"
     )
@@ -238,7 +245,7 @@ def figure_5a(fig5a: dict[str, RampRun], ed_params: Params) -> Figure:
 
 def figure_5b(fig5b: dict[str, dict[str, RampRun]], F_o: float) -> Figure:
     """Shortening and stretch with a 600 ms after-period: force minus isometric reference for H,
-    MH and ED; the grey band is finding 1's ±1 % ``F_o`` from 150 ms after the ramp on."""
+    MH and ED; the grey band is finding 1's ±1 % ``F_o`` from 50 ms after the ramp on."""
     names = list(fig5b["h"])
     fig = _figure(12.0, 4.2)
     axes = fig.subplots(1, len(names), squeeze=False)[0]
@@ -251,7 +258,7 @@ def figure_5b(fig5b: dict[str, dict[str, RampRun]], F_o: float) -> Figure:
                 np.asarray(run.trace.time), run.difference, color=COLOR[model], label=LABEL[model]
             )
         ax.fill_between(
-            [ramp.end + H_SETTLE_S, ramp.stim_off],
+            [ramp.end + H_RETURN_S, ramp.stim_off],
             -H_SETTLED * F_o,
             H_SETTLED * F_o,
             color="0.85",

@@ -11,8 +11,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from muscle_jax.elements import force_velocity, optimum_mtc_length, pee_force, see_length
 from muscle_jax.models import Params
 from muscle_jax.paper.runs import LABEL, RampRun
 from muscle_jax.protocols import Ramp
@@ -21,9 +24,11 @@ from muscle_jax.protocols import Ramp
 AMPLITUDE_RAMPS = {"shortening": (-27.0, (1.0, 2.0, 3.0)), "stretch": (8.0, (0.4, 0.8, 1.2))}
 
 # Criteria of the findings, as tests/test_findings.py states them (fractions of F_o, times in s).
-#: Finding 1: 50 ms after the ramp, H's difference from its isometric reference is below half its
-#: value at ramp end; from 150 ms after the ramp on it stays within 1 % F_o.
-H_HALF_S, H_SETTLE_S, H_SETTLED = 0.05, 0.15, 0.01
+#: Finding 1, the paper's claim (model spec §7: "force returns to the isometric force at the new
+#: length (the paper: within about 50 ms) and stays there"): from 50 ms after the ramp to the end
+#: of stimulation, H's force is within 1 % F_o of its isometric reference. H_SETTLE_S: from when
+#: Fig. 5B's band is drawn, 150 ms, the part of the claim that holds with these elements.
+H_RETURN_S, H_SETTLE_S, H_SETTLED = 0.05, 0.15, 0.01
 #: Finding 2: depression and enhancement larger than 3 % F_o.
 HISTORY_MIN = 0.03
 #: Finding 3: each step up in amplitude grows the effect by more than 0.5 % F_o.
@@ -33,12 +38,15 @@ AMPLITUDE_STEP_MIN = 0.005
 #: |T_co|, and equals the permanent term ``F_o Q D dX_D`` within 10 %.
 EARLY_S, TRANSIENT_FRACTION = 0.05, 0.25
 PERMANENT_MIN, PERMANENT_WINDOW_S, PERMANENT_RATE_FRACTION, D_TOLERANCE = 0.02, 0.3, 0.25, 0.1
-#: Finding 6: mid-ramp force below 30 % of isometric at the fastest shortening, above 110 % at
-#: the fastest stretch.
+#: Finding 6: ED's isokinetic force (with the CE at l_oce) rises with velocity, lies below the
+#: isometric force at l_oce at every shortening velocity and above it at every stretch; below
+#: 30 % of it at the fastest shortening, above 110 % at the fastest stretch.
 FV_SHORTENING_MAX, FV_STRETCH_MIN = 0.3, 1.1
-#: Finding 7: at the fastest shortening ED's mid-ramp force is below MH's by more than 5 % F_o and
-#: its depression more than twice MH's; at the slowest, under 1.25 times MH's.
-ED_MID_GAP, ED_FAST_RATIO, ED_SLOW_RATIO = 0.05, 2.0, 1.25
+#: Finding 7, with the paper's onset (model spec §4: "overestimates depression at high shortening
+#: speeds (the paper: beyond 30 mm/s)"): at every shortening faster than 30 mm/s ED's isokinetic
+#: force is below MH's by more than 5 % F_o, at every slower one not; after the fastest, ED's
+#: after-period depression is more than twice MH's, after the slowest under 1.25 times.
+ED_ONSET_MM_S, ED_MID_GAP, ED_FAST_RATIO, ED_SLOW_RATIO = 30.0, 0.05, 2.0, 1.25
 
 
 @dataclass(frozen=True)
@@ -49,6 +57,7 @@ class Finding:
       number: 1-7, as in the spec.  claim: what the paper found.  figure: where it shows.
       evidence: the numbers of this run, in words.  holds: whether the claim holds for them.
       values: the numbers (N unless the key says otherwise).
+      reason: where it does not hold, why (what this run's constants make of the claim).
     """
 
     number: int
@@ -57,11 +66,12 @@ class Finding:
     evidence: str
     holds: bool
     values: dict[str, float]
+    reason: str = ""
 
     @property
     def verdict(self) -> str:
-        """A check mark, or "does not hold"."""
-        return "✓ holds" if self.holds else "✗ does not hold"
+        """A check mark, or "not reproduced"."""
+        return "✓ holds" if self.holds else "✗ not reproduced"
 
 
 def _signed(values: Sequence[tuple[float, float]]) -> str:
@@ -69,9 +79,31 @@ def _signed(values: Sequence[tuple[float, float]]) -> str:
     return ", ".join(f"{f:+.2f} N ({v:+g} mm/s)" for v, f in values)
 
 
-def finding_1(h: dict[str, RampRun], F_o: float) -> Finding:
-    """H has no history: its force minus the isometric reference halves within 50 ms of the ramp
-    and stays within 1 % ``F_o`` from 150 ms on (Fig. 5B ramps, 600 ms after-period)."""
+def return_time_constants(params: Params) -> dict[str, float]:
+    """H's time constant of return to isometric after a ramp (s), after shortening (``"co"``) and
+    after stretch (``"ec"``): the CE's force-velocity slope at zero velocity against the SEE's
+    stiffness at ``F_o``, ``tau = (F_o dF_v/dv_ce) / (dF_see/dl_see)``, from Eqs 1 and 4 (fully
+    active CE at ``l_oce``; the PEE, on the MTC length, does not take part). The force gap to
+    isometric after a ramp closes as ``exp(-t / tau)``."""
+    m = params.muscle
+    stiffness = float(m.see_u * m.see_s * (float(see_length(m, m.F_o)) - m.l_osee) ** (m.see_u - 1))
+    out = {}
+    for branch, sign in (("co", -1.0), ("ec", 1.0)):
+        _, slope = jax.jvp(
+            lambda v: force_velocity(m, v),
+            (jnp.asarray(m.v_tau + sign * 1e-9),),
+            (jnp.asarray(1.0),),
+        )
+        out[branch] = float(m.F_o * slope / m.l_oce) / stiffness
+    return out
+
+
+def finding_1(h: dict[str, RampRun], params: Params) -> Finding:
+    """H has no history: from 50 ms after the ramp (the paper's "within about 50 ms") to the end
+    of stimulation its force is within 1 % ``F_o`` of the isometric reference (Fig. 5B ramps,
+    600 ms after-period). Where it is not, the reason is H's return time constant
+    (:func:`return_time_constants`)."""
+    F_o = float(params.muscle.F_o)
     parts: list[str] = []
     values: dict[str, float] = {}
     holds = True
@@ -79,32 +111,56 @@ def finding_1(h: dict[str, RampRun], F_o: float) -> Finding:
         diff = run.difference
         r = run.ramp
         at_end = abs(diff[run.index(r.end)])
-        half = abs(diff[run.index(r.end + H_HALF_S)])
+        late = np.abs(diff[run.index(r.end + H_RETURN_S) : run.index(r.stim_off) + 1])
+        outside = np.nonzero(
+            np.abs(diff[run.index(r.end) : run.index(r.stim_off) + 1]) >= H_SETTLED * F_o
+        )[0]
+        returned = (float(outside[-1] + 1) if len(outside) else 0.0) * float(
+            run.trace.time[1] - run.trace.time[0]
+        )
         settled = float(
             np.max(np.abs(diff[run.index(r.end + H_SETTLE_S) : run.index(r.stim_off) + 1]))
         )
-        holds = holds and half < 0.5 * at_end and settled < H_SETTLED * F_o
+        holds = holds and float(np.max(late)) < H_SETTLED * F_o
         v = f"{r.velocity:+g} mm/s"
         values |= {
             f"{v} at ramp end": at_end,
-            f"{v} 50 ms later": half,
+            f"{v} 50 ms later": abs(diff[run.index(r.end + H_RETURN_S)]),
+            f"{v} largest from 50 ms on": float(np.max(late)),
+            f"{v} within 1 % F_o from (s after the ramp)": returned,
             f"{v} settled max": settled,
         }
         parts.append(
-            f"{name}: |F - F_iso| {at_end:.3f} N at ramp end, {half:.3f} N 50 ms later, at most "
-            f"{settled:.4f} N ({100 * settled / F_o:.2f} % F_o) from 150 ms after the ramp to the "
-            "end of stimulation"
+            f"{name}: |F - F_iso| {at_end:.3f} N at ramp end, at most {np.max(late):.3f} N "
+            f"({100 * np.max(late) / F_o:.1f} % F_o) from 50 ms after it, within "
+            f"{100 * H_SETTLED:g} % F_o from {1000 * returned:.0f} ms after the ramp on "
+            f"(at most {settled:.4f} N from 150 ms on)"
         )
+    tau = return_time_constants(params)
+    values |= {"return time constant after shortening (s)": tau["co"]}
+    values |= {"return time constant after stretch (s)": tau["ec"]}
+    reason = (
+        "H's force returns to isometric as the CE slides along its force-velocity curve against "
+        "the SEE: the gap closes as exp(-t/tau) with tau = F_o (dF_v/dv_ce) / (dF_see/dl_see), "
+        f"{1000 * tau['co']:.0f} ms after shortening and {1000 * tau['ec']:.0f} ms after stretch "
+        "with these elements (Eqs 1 and 4), so 50 ms leave "
+        f"{100 * np.exp(-H_RETURN_S / tau['co']):.0f} % and "
+        f"{100 * np.exp(-H_RETURN_S / tau['ec']):.0f} % of the gap. Activation does not enter (Q "
+        "is 1 throughout the after-period). The paper does not publish its element constants; "
+        "docs/reproduce.md shows which constants within the specification's ranges would return "
+        "within 50 ms."
+    )
     return Finding(
         1,
         "H has no history: after a ramp, force returns to the isometric force at the new length "
         "(within about 50 ms) and stays there.",
         "Fig. 5B",
         "; ".join(parts)
-        + f". Criterion: halved within 50 ms, then within {100 * H_SETTLED:g} % F_o "
-        f"({H_SETTLED * F_o:.3f} N).",
+        + f". Criterion: within {100 * H_SETTLED:g} % F_o ({H_SETTLED * F_o:.3f} N) from "
+        f"{1000 * H_RETURN_S:g} ms after the ramp to the end of stimulation.",
         holds,
         values,
+        "" if holds else reason,
     )
 
 
@@ -263,29 +319,43 @@ def finding_5(fig5a: dict[str, RampRun], params: dict[str, Params]) -> Finding:
     )
 
 
-def finding_6(ed: dict[str, RampRun]) -> Finding:
-    """ED has no force-velocity curve, yet its mid-ramp force rises with velocity, far below
-    isometric in fast shortening and above it in stretch."""
-    rows = sorted((r.row for r in ed.values()), key=lambda r: r.velocity_mm_s)
-    mid = np.array([r.force_mid_ramp_N for r in rows])
-    iso = np.array([r.force_isometric_after_N for r in rows])
-    rising = bool(np.all(np.diff(mid) > 0))
-    low, high = mid[0] / iso[0], mid[-1] / iso[-1]
-    holds = rising and low < FV_SHORTENING_MAX and high > FV_STRETCH_MIN
+def isometric_at_optimum(params: Params) -> float:
+    """The isometric MTC force with the CE at ``l_oce`` (N): ``F_o`` (Table 3's maximal isometric
+    force, the CE's at optimum length) plus the PEE's force at the optimum MTC length (Eq 2), the
+    reference of the paper's force-velocity curve."""
+    m = params.muscle
+    return float(m.F_o + pee_force(m, optimum_mtc_length(m)))
+
+
+def finding_6(ed: dict[str, RampRun], params: Params) -> Finding:
+    """ED has no force-velocity curve, yet its isokinetic force (with the CE at ``l_oce``) rises
+    with velocity, below the isometric force at ``l_oce`` in shortening and above it in
+    stretch."""
+    runs = sorted(ed.values(), key=lambda r: r.ramp.velocity)
+    velocity = np.array([r.ramp.velocity for r in runs])
+    force = np.array([r.force_at_optimum for r in runs])
+    iso = isometric_at_optimum(params)
+    rising = bool(np.all(np.diff(force) > 0))
+    sides = bool(np.all(np.where(velocity < 0, force < iso, force > iso)))
+    low, high = force[0] / iso, force[-1] / iso
+    holds = rising and sides and low < FV_SHORTENING_MAX and high > FV_STRETCH_MIN
     return Finding(
         6,
         "ED has no force-velocity curve, yet its isokinetic forces trace one.",
         "Fig. 3A (left)",
-        "ED mid-ramp force "
+        "ED force with the CE at l_oce "
         + ("rises" if rising else "does not rise")
         + " with velocity: "
-        + ", ".join(f"{r.force_mid_ramp_N:.2f} N ({r.velocity_mm_s:+g} mm/s)" for r in rows)
-        + f"; {100 * low:.0f} % of the isometric force at {rows[0].velocity_mm_s:+g} mm/s "
-        f"(criterion under {100 * FV_SHORTENING_MAX:g} %), {100 * high:.0f} % at "
-        f"{rows[-1].velocity_mm_s:+g} mm/s (criterion over {100 * FV_STRETCH_MIN:g} %).",
+        + ", ".join(f"{f:.2f} N ({v:+g} mm/s)" for v, f in zip(velocity, force, strict=True))
+        + f"; against the isometric force at l_oce, {iso:.2f} N, it is "
+        + ("below in every shortening and above in every stretch" if sides else "not on both sides")
+        + f", {100 * low:.0f} % of it at {velocity[0]:+g} mm/s (criterion under "
+        f"{100 * FV_SHORTENING_MAX:g} %), {100 * high:.0f} % at {velocity[-1]:+g} mm/s (criterion "
+        f"over {100 * FV_STRETCH_MIN:g} %).",
         holds,
-        {f"ed mid-ramp {r.velocity_mm_s:+g} mm/s": r.force_mid_ramp_N for r in rows}
+        {f"ed at l_oce {v:+g} mm/s": float(f) for v, f in zip(velocity, force, strict=True)}
         | {
+            "isometric at l_oce": iso,
             "fastest shortening / isometric": float(low),
             "fastest stretch / isometric": float(high),
         },
@@ -293,36 +363,43 @@ def finding_6(ed: dict[str, RampRun]) -> Finding:
 
 
 def finding_7(fig3: dict[str, dict[str, RampRun]], F_o: float) -> Finding:
-    """ED overestimates depression at high shortening velocity (against MH, the paper's model
-    that follows the data there)."""
+    """ED overestimates depression at high shortening velocity: beyond 30 mm/s (the paper's
+    onset) its isokinetic force lies below MH's, the paper's model that follows the data there,
+    and at slower shortening it does not; its after-period depression is far larger after the
+    fastest shortening and close to MH's after the slowest."""
     ed = {r.ramp.velocity: r for r in fig3["ed"].values()}
     mh = {r.ramp.velocity: r for r in fig3["mh"].values()}
     shortening = sorted(v for v in ed if v < 0)
     fast, slow = shortening[0], shortening[-1]
-    gap = mh[fast].row.force_mid_ramp_N - ed[fast].row.force_mid_ramp_N
+    gap = {v: mh[v].force_at_optimum - ed[v].force_at_optimum for v in shortening}
+    beyond = all(gap[v] > ED_MID_GAP * F_o for v in shortening if abs(v) > ED_ONSET_MM_S)
+    within = all(gap[v] <= ED_MID_GAP * F_o for v in shortening if abs(v) < ED_ONSET_MM_S)
     dep = {
         (m, v): _depression(runs[v]) for m, runs in (("ed", ed), ("mh", mh)) for v in (fast, slow)
     }
     holds = (
-        gap > ED_MID_GAP * F_o
+        beyond
+        and within
         and dep["ed", fast] > ED_FAST_RATIO * dep["mh", fast]
         and dep["ed", slow] < ED_SLOW_RATIO * dep["mh", slow]
     )
     return Finding(
         7,
-        "ED overestimates depression at high shortening velocity.",
+        "ED overestimates depression at high shortening velocity (the paper: beyond 30 mm/s).",
         "Fig. 3A",
-        f"At {fast:g} mm/s ED's mid-ramp force is {ed[fast].row.force_mid_ramp_N:.2f} N, "
-        f"{gap:.2f} N ({100 * gap / F_o:.1f} % F_o) below MH's "
-        f"{mh[fast].row.force_mid_ramp_N:.2f} N (criterion over {100 * ED_MID_GAP:g} %), and its "
-        f"after-period depression {dep['ed', fast]:.2f} N is "
+        "MH's minus ED's force with the CE at l_oce: "
+        + _signed([(v, gap[v]) for v in shortening])
+        + f" (criterion over {100 * ED_MID_GAP:g} % F_o, {ED_MID_GAP * F_o:.2f} N, beyond "
+        f"{ED_ONSET_MM_S:g} mm/s and not below it: "
+        + ("met" if beyond and within else "not met")
+        + f"); after {fast:g} mm/s ED's after-period depression {dep['ed', fast]:.2f} N is "
         f"{dep['ed', fast] / dep['mh', fast]:.1f} times MH's {dep['mh', fast]:.2f} N (criterion "
-        f"over {ED_FAST_RATIO:g}); at {slow:g} mm/s ED's depression {dep['ed', slow]:.2f} N is "
+        f"over {ED_FAST_RATIO:g}); after {slow:g} mm/s, {dep['ed', slow]:.2f} N is "
         f"{dep['ed', slow] / dep['mh', slow]:.2f} times MH's {dep['mh', slow]:.2f} N (criterion "
         f"under {ED_SLOW_RATIO:g}).",
         bool(holds),
-        {
-            f"mid-ramp gap MH - ED {fast:g} mm/s": gap,
+        {f"gap MH - ED at l_oce {v:g} mm/s": float(gap[v]) for v in shortening}
+        | {
             f"ed depression {fast:g} mm/s": dep["ed", fast],
             f"mh depression {fast:g} mm/s": dep["mh", fast],
             f"ed depression {slow:g} mm/s": dep["ed", slow],

@@ -1,6 +1,8 @@
 """The simulations the report is made of: the paper's ramps run with a model's parameters
 (:func:`run_ramps`, :class:`RampRun`) and a dataset's isokinetic trials run from their recorded
-protocols (:func:`isokinetic_trials`, :func:`run_trials`, :class:`TrialRun`).
+protocols (:func:`isokinetic_trials`, :func:`run_trials`, :class:`TrialRun`); and when in a ramp
+the CE passes its optimum length, where the paper reads the isokinetic force
+(:func:`optimum_crossing`, :func:`ce_length_from_force`).
 
 Units: s, mm, N, mm/s; shortening negative.
 """
@@ -15,6 +17,7 @@ import jax
 import numpy as np
 
 from muscle_jax.datasets import Dataset, Trial, model_protocol, subject_muscle
+from muscle_jax.elements import Muscle, pee_force, see_length
 from muscle_jax.errors import DatasetError
 from muscle_jax.models import Params
 from muscle_jax.protocols import Ramp, isometric_reference, stack
@@ -29,15 +32,55 @@ LABEL = {"h": "H", "mh": "MH", "ed": "ED"}
 ISOKINETIC_ROLE = "isokinetic"
 
 
+def optimum_crossing(time, l_ce, l_oce: float, start: float, end: float) -> float:
+    """The first time (s) in the isokinetic period ``[start, end]`` at which the CE length
+    ``l_ce`` (mm, one value per ``time`` sample) reaches ``l_oce`` (mm), linearly interpolated
+    between the two samples that bracket it: the point at which the paper reads the isokinetic
+    force ("the point where the muscle reached optimum length during the isokinetic period").
+
+    Raises ``ValueError`` where ``l_ce`` does not reach ``l_oce`` in that period.
+    """
+    time, l_ce = np.asarray(time, float), np.asarray(l_ce, float)
+    inside = np.nonzero((time >= start - 1e-12) & (time <= end + 1e-12))[0]
+    offset = l_ce[inside] - l_oce
+    for k in range(len(inside)):
+        if offset[k] == 0.0:
+            return float(time[inside[k]])
+        if k + 1 < len(inside) and offset[k] * offset[k + 1] < 0.0:
+            i = inside[k]
+            return float(
+                time[i] + (time[i + 1] - time[i]) * offset[k] / (offset[k] - offset[k + 1])
+            )
+    raise ValueError(
+        f"the CE length does not reach l_oce = {l_oce:g} mm between {start:g} and {end:g} s"
+    )
+
+
+def at_time(time, values, t: float) -> float:
+    """``values`` (one per ``time`` sample) at time ``t`` (s), linearly interpolated."""
+    return float(np.interp(t, np.asarray(time, float), np.asarray(values, float)))
+
+
+def ce_length_from_force(muscle: Muscle, l_m, force) -> np.ndarray:
+    """The CE length (mm) that a recorded MTC force implies: ``l_ce = l_m - l_see(F - F_pee(l_m))``
+    with ``l_see`` the inverse of Eq 1 (:func:`muscle_jax.elements.see_length`) and ``F_pee`` Eq 2;
+    for a model's own trace it is the model's CE length. Where the SEE carries no force its slack
+    length is taken."""
+    l_m, force = np.asarray(l_m, float), np.asarray(force, float)
+    return l_m - np.asarray(see_length(muscle, force - np.asarray(pee_force(muscle, l_m))))
+
+
 @dataclass(frozen=True)
 class RampRun:
-    """One simulated ramp: its summary row and the traces (unbatched, NumPy) of the ramp and of
-    the isometric contraction at its final length."""
+    """One simulated ramp: its summary row, the traces (unbatched, NumPy) of the ramp and of
+    the isometric contraction at its final length, and the CE optimum length ``l_oce`` (mm) of
+    the parameters it ran with."""
 
     ramp: Ramp
     row: SweepRow
     trace: Trace
     reference: Trace
+    l_oce: float
 
     def index(self, t: float) -> int:
         """The sample index of time ``t`` (s)."""
@@ -49,6 +92,18 @@ class RampRun:
         """Force minus the isometric reference force (N), per sample."""
         return np.asarray(self.trace.F) - np.asarray(self.reference.F)
 
+    @property
+    def optimum_time(self) -> float:
+        """When the CE reaches ``l_oce`` during the ramp (s; :func:`optimum_crossing`)."""
+        r = self.ramp
+        return optimum_crossing(self.trace.time, self.trace.l_ce, self.l_oce, r.start, r.end)
+
+    @property
+    def force_at_optimum(self) -> float:
+        """MTC force (N) when the CE reaches ``l_oce`` during the ramp, interpolated: the paper's
+        isokinetic force."""
+        return at_time(self.trace.time, self.trace.F, self.optimum_time)
+
 
 @dataclass(frozen=True)
 class TrialRun:
@@ -56,7 +111,10 @@ class TrialRun:
 
     Attributes:
       F_o: the trial's subject's maximal isometric force (N).
-      mid, after: sample indices of mid-ramp and of the end of stimulation.
+      t_opt: when the recorded muscle's CE reached its ``l_oce`` during the ramp (s): from the
+        recorded force through the subject's SEE and PEE (:func:`ce_length_from_force`,
+        :func:`optimum_crossing`); every model is read at this same time.
+      after: the sample index of the end of stimulation.
       F, F_ref: per model, the simulated force of the trial and of the isometric contraction at its
         final length with the same stimulation.
     """
@@ -64,7 +122,7 @@ class TrialRun:
     trial: Trial
     ramp: Ramp
     F_o: float
-    mid: int
+    t_opt: float
     after: int
     F: dict[str, np.ndarray]
     F_ref: dict[str, np.ndarray]
@@ -73,6 +131,10 @@ class TrialRun:
     def force(self) -> np.ndarray:
         """The recorded force (N)."""
         return np.asarray(self.trial.force)
+
+    def at_optimum(self, force) -> float:
+        """``force`` (N, one value per sample) at :attr:`t_opt`, linearly interpolated."""
+        return at_time(self.trial.protocol.time, force, self.t_opt)
 
 
 def _unbatch(tree: Any, i: int) -> Any:
@@ -88,8 +150,11 @@ def run_ramps(
     result = isokinetic_sweep(model, params, [ramps[n] for n in names], dt=dt)
     result.status.check()
     traces, references = jax.device_get((result.traces, result.references))
+    l_oce = float(params.muscle.l_oce)
     return {
-        name: RampRun(ramps[name], result.rows[i], _unbatch(traces, i), _unbatch(references, i))
+        name: RampRun(
+            ramps[name], result.rows[i], _unbatch(traces, i), _unbatch(references, i), l_oce
+        )
         for i, name in enumerate(names)
     }
 

@@ -1,7 +1,8 @@
 """The Sect. 4.1 comparison: per model, the absolute force errors ``|F_model - F_data|`` (N, and
-% of each trial's ``F_o``) over a dataset's isokinetic trials at mid-ramp and just before
-stimulation ends (:func:`error_table`, :class:`ErrorRow`), per ramp velocity
-(:func:`velocity_table`), and the table as Markdown (:func:`error_table_text`).
+% of each trial's ``F_o``) over a dataset's isokinetic trials where the recorded CE reached
+``l_oce`` during the ramp (:attr:`TrialRun.t_opt`, interpolated) and just before stimulation
+ends (:func:`error_table`, :class:`ErrorRow`), per ramp velocity (:func:`velocity_table`), and
+the table as Markdown (:func:`error_table_text`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from muscle_jax.paper.runs import LABEL, MODEL_ORDER, TrialRun
 
 class ErrorRow(NamedTuple):
     """The Sect. 4.1 comparison of one model: absolute force errors over the isokinetic trials,
-    at mid-ramp and just before stimulation ends (N, and % of each trial's ``F_o``)."""
+    with the CE at ``l_oce`` during the ramp (``mid_*``) and just before stimulation ends
+    (``after_*``), in N and in % of each trial's ``F_o``."""
 
     model: str
     params: str
@@ -32,11 +34,11 @@ class ErrorRow(NamedTuple):
 
 
 def error_table(runs: Sequence[TrialRun], params_names: dict[str, str]) -> list[ErrorRow]:
-    """Mean and largest ``|F_model - F_data|`` over the trials, at mid-ramp and just before
-    stimulation ends, in N and in % of each trial's ``F_o``."""
+    """Mean and largest ``|F_model - F_data|`` over the trials, with the CE at ``l_oce`` during the
+    ramp and just before stimulation ends, in N and in % of each trial's ``F_o``."""
     rows = []
     for model in MODEL_ORDER:
-        mid = np.array([abs(r.F[model][r.mid] - r.force[r.mid]) for r in runs])
+        mid = np.array([_optimum_error(r, model) for r in runs])
         after = np.array([abs(r.F[model][r.after] - r.force[r.after]) for r in runs])
         F_o = np.array([r.F_o for r in runs])
         rows.append(
@@ -57,6 +59,11 @@ def error_table(runs: Sequence[TrialRun], params_names: dict[str, str]) -> list[
     return rows
 
 
+def _optimum_error(run: TrialRun, model: str) -> float:
+    """``|F_model - F_data|`` (N) when the recorded CE reached ``l_oce`` during the ramp."""
+    return abs(run.at_optimum(run.F[model]) - run.at_optimum(run.force))
+
+
 def _by_velocity(runs: Sequence[TrialRun]) -> dict[float, list[TrialRun]]:
     groups: dict[float, list[TrialRun]] = {}
     for r in sorted(runs, key=lambda r: r.ramp.velocity):
@@ -65,15 +72,13 @@ def _by_velocity(runs: Sequence[TrialRun]) -> dict[float, list[TrialRun]]:
 
 
 def velocity_table(runs: Sequence[TrialRun]) -> list[dict[str, float]]:
-    """Per ramp velocity, the mean ``|F_model - F_data|`` (N) of each model at mid-ramp and just
-    before stimulation ends."""
+    """Per ramp velocity, the mean ``|F_model - F_data|`` (N) of each model with the CE at
+    ``l_oce`` during the ramp and just before stimulation ends."""
     rows = []
     for velocity, group in _by_velocity(runs).items():
         row = {"velocity_mm_s": velocity, "trials": float(len(group))}
         for model in MODEL_ORDER:
-            row[f"{model}_mid_N"] = float(
-                np.mean([abs(r.F[model][r.mid] - r.force[r.mid]) for r in group])
-            )
+            row[f"{model}_mid_N"] = float(np.mean([_optimum_error(r, model) for r in group]))
             row[f"{model}_after_N"] = float(
                 np.mean([abs(r.F[model][r.after] - r.force[r.after]) for r in group])
             )
@@ -110,10 +115,10 @@ ERROR_HEADER = (
     "model",
     "parameter set",
     "trials",
-    "mid-ramp mean (N)",
-    "mid-ramp max (N)",
-    "mid-ramp mean (% F_o)",
-    "mid-ramp max (% F_o)",
+    "at l_oce mean (N)",
+    "at l_oce max (N)",
+    "at l_oce mean (% F_o)",
+    "at l_oce max (% F_o)",
     "after-period mean (N)",
     "after-period max (N)",
     "after-period mean (% F_o)",
