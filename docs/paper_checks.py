@@ -12,6 +12,11 @@ after-period) with the rat GM elements and with element constants moved within t
 specification's ranges, one cause at a time (activation, SEE compliance, Hill curve, eccentric
 slope): finding 1's "within about 50 ms".
 
+``python docs/paper_checks.py ed-recovery``: ED's force minus its isometric reference over the
+200 ms after Fig. 5A's ramp, with ``ed_default`` and with the amplitudes it had when fitted
+without the positivity constraint (:data:`UNCONSTRAINED`): how often it falls again after rising
+(the bump of a kernel that changes sign) and by how much in all (the overshoot, N).
+
 Units: s, mm, N, mm/s.
 """
 
@@ -28,6 +33,9 @@ import muscle_jax.models.modified_hill as mh_model
 from muscle_jax.protocols import SAMPLE_DT
 
 PROTOCOLS = ("fig3", "fig4", "fig5a", "fig5b")
+#: ED's amplitudes and xi_ec from the paper recipe without the positivity constraint (the earlier
+#: ed_default, ``F_o``/``l_oce``).
+UNCONSTRAINED = {"A": 0.944462, "B": -48.233991, "C": 296.508041, "D": 0.154782, "xi_ec": 2.552033}
 
 
 def _mh_forces() -> dict[str, tuple[mj.Ramp, np.ndarray, int]]:
@@ -107,8 +115,32 @@ def h_return() -> None:
             )
 
 
+def ed_recovery() -> None:
+    """Print ED's recovery after Fig. 5A's ramp (see the module docstring)."""
+    constrained = mj.load_params(None, model="ed")
+    sets = {
+        "ed_default": constrained,
+        "unconstrained fit": constrained._replace(
+            history=constrained.history._replace(**UNCONSTRAINED)
+        ),
+    }
+    (ramp,) = mj.paper_ramps("fig5a").values()
+    end = round(ramp.end / SAMPLE_DT)
+    print("| set | 1 ms steps with the gap falling | largest fall (N) | at (ms) | overshoot (N) |")
+    print("| --- | --- | --- | --- | --- |")
+    for name, params in sets.items():
+        res = mj.isokinetic_sweep("ed", params, [ramp])
+        gap = np.asarray(res.traces.F[0] - res.references.F[0])[end : end + 201]
+        step = np.diff(gap)
+        falls = int(np.sum(step < 0))
+        worst = float(-step.min()) if falls else 0.0
+        at = int(np.argmin(step)) + 1 if falls else 0
+        overshoot = float(np.max(np.maximum.accumulate(gap) - gap))
+        print(f"| {name} | {falls} | {worst:.4f} | {at} | {overshoot:.3f} |")
+
+
 if __name__ == "__main__":
-    commands = {"clamp": clamp, "h-return": h_return}
+    commands = {"clamp": clamp, "h-return": h_return, "ed-recovery": ed_recovery}
     if len(sys.argv) != 2 or sys.argv[1] not in commands:
         sys.exit(f"usage: python docs/paper_checks.py {{{','.join(commands)}}}")
     commands[sys.argv[1]]()
