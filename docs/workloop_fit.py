@@ -88,6 +88,16 @@ LOOP_STEPS = 100
 #: bound on most samples of this loop.
 HISTORY_START_FRACTION = 0.1
 HISTORY_AMPLITUDES = {"mh": ("f_ec", "h_ec", "f_co", "h_co"), "ed": ("A", "B", "C", "D")}
+#: ED's kernel amplitudes and ``xi_ec`` as ``ed_default`` held them when this tutorial was run,
+#: fitted before the paper recipe kept the amplitudes positive (docs/model.md, choice 15): the
+#: tutorial's ED run starts from them, so that its numbers stay reproducible.
+TUTORIAL_ED = {"A": 0.944462, "B": -48.233991, "C": 296.508041, "D": 0.154782, "xi_ec": 2.552033}
+
+
+def default_set(model: str) -> mj.Params:
+    """``model``'s default parameter set as this tutorial ran it (ED: :data:`TUTORIAL_ED`)."""
+    params = mj.load_params(None, model=model)
+    return with_values(params, TUTORIAL_ED) if model == "ed" else params
 
 
 def passive_pee_p(params: mj.Params, force_N: float, l_m: float) -> float:
@@ -265,7 +275,7 @@ def workloop_stage(folder: Path, elements: mj.Params) -> None:
     loops = {}
     activation = {}
     for model, label, free in RUNS:
-        start = mj.load_params(None, model=model)
+        start = default_set(model)
         start = with_values(
             start,
             {k: v for k, v in params_to_values(elements).items() if k in start.muscle._fields},

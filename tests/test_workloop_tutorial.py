@@ -132,7 +132,7 @@ def test_workloop_results_are_solved_with_the_stated_work_and_rmse(label):
         convention="workloopr",
     )
     first, last = measured.boundaries[script.CYCLES[0] - 1], measured.boundaries[script.CYCLES[-1]]
-    params = mj.load_params(None, model=model)
+    params = script.default_set(model)
     values = mj.params.params_to_values(params)
     start = {k: v for k, v in mj.params.params_to_values(elements).items() if k in values}
     if model in script.HISTORY_AMPLITUDES:
