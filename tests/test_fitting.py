@@ -259,6 +259,13 @@ def test_non_negative_names_are_mapped_by_exp_and_others_stay_linear():
         make_transform(["T_ec"], [-6.0], non_negative=("T_ec",))
 
 
+def test_fit_refuses_a_kept_positive_constant_that_starts_negative():
+    """Table 2's B (-1.56) cannot start a fit that keeps the kernel amplitudes positive."""
+    p = mj.load_params("ed_table2")
+    with pytest.raises(mj.MuscleJaxError, match=r"^B must be positive to be fitted"):
+        fit("ed", p, [], ("A", "B"), non_negative=("A", "B"))
+
+
 def test_fraction_transform_round_trips_and_keeps_inside_the_bounds():
     t = make_transform(["p_ec", "p_co"], [0.25, 0.0])
     z = t.to_z([0.25, 0.0])
