@@ -12,6 +12,10 @@ stage may free it again only where it names it in its ``"refit"`` list. A stage'
 list, or an object of lists by model (``{"mh": [...], "ed": [...]}``) so that one file serves every
 model; a stage whose object has no entry for H is skipped when the target is H (H has no history),
 and that is said in the result.
+
+Besides the three models, a target may be a variant of one (:data:`VARIANTS`): ``"mh_permanent"``
+is MH fitted with the constants of the stage's ``"mh_permanent"`` entry (the permanent component
+``p_ec`` among them, docs/calibrate.md), so that a file can calibrate MH with and without it.
 """
 
 from __future__ import annotations
@@ -56,6 +60,15 @@ STAGE_KEYS: dict[str, Any] = {
 }
 #: A stage's ``"model"``: H (elements and activation) or the pipeline's target model.
 STAGE_MODELS = ("h", "target")
+#: Targets that are a model fitted with constants of their own: name -> the model it runs.
+VARIANTS = {"mh_permanent": "mh"}
+#: Every target a pipeline can calibrate: the models and their variants.
+TARGETS = (*MODELS, *VARIANTS)
+
+
+def base_model(target: str) -> str:
+    """The model that target ``target`` (a model or a :data:`VARIANTS` name) simulates."""
+    return VARIANTS.get(target, target)
 
 
 class PipelineError(MuscleJaxError):
@@ -91,8 +104,9 @@ class PipelineStage:
         )
 
     def model_for(self, model: str) -> str:
-        """The model this stage fits with when the pipeline's target is ``model``."""
-        return "h" if self.model == "h" else model
+        """The model this stage fits with when the pipeline's target is ``model`` (a variant's
+        model for a :data:`VARIANTS` target)."""
+        return "h" if self.model == "h" else base_model(model)
 
 
 @dataclass(frozen=True)
@@ -202,7 +216,7 @@ def _stage(obj: Any, i: int, source: str) -> PipelineStage:
     if isinstance(doc["free"], dict):
         if doc["model"] == "h":
             raise PipelineError(f"{where}: an H stage's 'free' is one list, not one per model")
-        unknown = sorted(set(doc["free"]) - set(MODELS))
+        unknown = sorted(set(doc["free"]) - set(TARGETS))
         if unknown:
             raise PipelineError(f"{where}: 'free' names unknown model(s) {unknown}")
         if not doc["free"]:
@@ -232,8 +246,8 @@ def parse_pipeline(doc: Any, *, source: str = "pipeline", folder: Path | None = 
     document's own model and every model its stages name). ``folder``: where a relative
     ``"params"`` file is looked up (the pipeline file's folder)."""
     top = _check_keys(doc, PIPELINE_KEYS, source)
-    if top["model"] not in MODELS:
-        raise PipelineError(f"{source}: 'model' must be one of {sorted(MODELS)}")
+    if top["model"] not in TARGETS:
+        raise PipelineError(f"{source}: 'model' must be one of {sorted(TARGETS)}")
     params = top["params"]
     if not isinstance(params, str) or not params:
         raise PipelineError(f"{source}: 'params' must name a parameter set or a parameter file")
@@ -287,8 +301,8 @@ def check_pipeline(pipeline: Pipeline, model: str) -> None:
     freed constant is one of its stage's model, no stage frees a constant an earlier stage
     fitted unless it names it in ``"refit"`` (and ``"refit"`` names only such constants), and at
     least one stage runs."""
-    if model not in MODELS:
-        raise PipelineError(f"unknown model {model!r}; choose one of {sorted(MODELS)}")
+    if model not in TARGETS:
+        raise PipelineError(f"unknown model {model!r}; choose one of {sorted(TARGETS)}")
     fitted: dict[str, str] = {}
     ran = 0
     for i, stage in enumerate(pipeline.stages):
@@ -380,17 +394,24 @@ def calibrate(
     progress: Callable[[str], Any] | None = None,
     fit_progress: bool | Callable[[int, float], Any] = False,
     mesh=None,
+    reuse: dict | None = None,
 ) -> CalibrationResult:
     """Run the stages of ``pipeline`` in order on ``dataset``.
 
     Args:
       pipeline: from :func:`load_pipeline` or :func:`parse_pipeline`.
       dataset: the trials the stages select from.
-      model: the target model (default: the pipeline's own); the history stages use its entry
-        of a per-model ``free``; for H they are skipped.
+      model: the target model (default: the pipeline's own) or a :data:`VARIANTS` name; the
+        history stages use its entry of a per-model ``free``; for H they are skipped where that
+        has no ``"h"`` entry.
       progress: called with one line of text as each stage starts and ends.
       fit_progress: passed to :func:`fitting.optimize.fit` (a progress bar or a callable).
       mesh: passed to :func:`fitting.optimize.fit`.
+      reuse: a dict shared by several calls (one per target model): a stage whose model, free
+        constants, trials, starting constants, optimiser, steps and time step equal those of a
+        stage an earlier call fitted takes that stage's :class:`FitResult` instead of fitting
+        again (the same fit gives the same result), and says so. An H stage of the elements
+        is the same for every target that starts from the same constants.
 
     Each stage starts from the constants the stages before it found (the first from
     ``pipeline.params``, loaded for the target model); an H stage's result replaces the element
@@ -400,7 +421,7 @@ def calibrate(
     model = pipeline.model if model is None else model
     stages = plan(pipeline, dataset, model)
     say = progress or (lambda _line: None)
-    params = load_params(pipeline.params, model=model)
+    params = load_params(pipeline.params, model=base_model(model))
     t0 = time.perf_counter()
     results = []
     solver: SolverStatus | None = None
@@ -418,20 +439,35 @@ def calibrate(
             f"stage {i}/{n} {stage.name}: {stage_model.upper()}, {', '.join(free)} on "
             f"{len(trials)} trial(s)"
         )
-        result = fit(
+        key = (
             stage_model,
-            start,
-            make_batches(data, start),
             free,
-            optimizer=stage.optimizer,
-            steps=stage.steps,
-            dt=pipeline.dt_s,
-            progress=fit_progress,
-            mesh=mesh,
+            trials,
+            tuple(sorted(params_to_values(start).items())),
+            stage.optimizer,
+            stage.steps,
+            pipeline.dt_s,
         )
+        if reuse is not None and key in reuse:
+            result, again = reuse[key], ", the result of the same fit made for an earlier model"
+        else:
+            result = fit(
+                stage_model,
+                start,
+                make_batches(data, start),
+                free,
+                optimizer=stage.optimizer,
+                steps=stage.steps,
+                dt=pipeline.dt_s,
+                progress=fit_progress,
+                mesh=mesh,
+            )
+            again = ""
+            if reuse is not None:
+                reuse[key] = result
         say(
             f"stage {i}/{n} {stage.name}: RMSE {result.rmse_N:.4f} N, {result.steps} steps, "
-            f"{result.message}, {result.seconds:.1f} s"
+            f"{result.message}, {result.seconds:.1f} s{again}"
         )
         results.append(
             StageResult(

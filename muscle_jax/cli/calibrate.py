@@ -12,9 +12,11 @@ import sys
 from pathlib import Path
 
 from fitting.pipeline import (
+    TARGETS,
     CalibrationResult,
     Pipeline,
     StageResult,
+    base_model,
     calibrate,
     load_pipeline,
     plan,
@@ -35,7 +37,6 @@ from muscle_jax.cli.predict import dataset_traces
 from muscle_jax.datasets import load_dataset
 from muscle_jax.errors import SolverError
 from muscle_jax.files import write_text_atomic
-from muscle_jax.models import MODELS
 from muscle_jax.params import load_params, parameter_files, params_document, params_to_values
 from muscle_jax.plotting import plot_fit, save_figure
 
@@ -63,9 +64,10 @@ def add_parser(commands) -> None:
     )
     parser.add_argument(
         "--model",
-        choices=sorted(MODELS),
+        choices=sorted(TARGETS),
         help="target model (default: the pipeline's); its history stages use the model's own "
-        "entry of a per-model 'free', and are skipped for H",
+        "entry of a per-model 'free' (mh_permanent: MH with that entry's constants), and are "
+        "skipped for H where that has no 'h' entry",
     )
     parser.add_argument(
         "--out", type=path_arg, metavar="DIR", help="output folder (out/calibrate-<model>)"
@@ -166,7 +168,9 @@ def run(args: argparse.Namespace) -> int:
     data_dir = args.data if args.data is not None else REFERENCE_DATA
     dataset = load_dataset(data_dir)
     stages = plan(pipeline, dataset, model)
-    load_params(pipeline.params, model=model)  # refused here, before the output folder is held
+    load_params(
+        pipeline.params, model=base_model(model)
+    )  # refused here, before the output folder is held
     for planned in stages:
         if planned.free is None or planned.data is None:
             continue
@@ -206,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
     params_text = params_document(
         result.params,
         name="params",
-        model=model,
+        model=base_model(model),
         description=f"Constants calibrated by `{command}`.",
         provenance={
             "command": command,
@@ -222,7 +226,11 @@ def run(args: argparse.Namespace) -> int:
     )
     used = tuple(t for t in dataset.trials if t.id in final.trials)
     ids, time, measured, fitted = dataset_traces(
-        model, result.params, dataclasses.replace(dataset, trials=used), pipeline.dt_s, device_mesh
+        base_model(model),
+        result.params,
+        dataclasses.replace(dataset, trials=used),
+        pipeline.dt_s,
+        device_mesh,
     )
     title = (
         f"{model.upper()} calibrated on {shown(Path(data_dir).name)}, stage {final.name!r}: "
