@@ -395,6 +395,7 @@ def calibrate(
     fit_progress: bool | Callable[[int, float], Any] = False,
     mesh=None,
     reuse: dict | None = None,
+    stage_done: Callable[[StageResult], Any] | None = None,
 ) -> CalibrationResult:
     """Run the stages of ``pipeline`` in order on ``dataset``.
 
@@ -412,6 +413,7 @@ def calibrate(
         stage an earlier call fitted takes that stage's :class:`FitResult` instead of fitting
         again (the same fit gives the same result), and says so. An H stage of the elements
         is the same for every target that starts from the same constants.
+      stage_done: called with each stage's :class:`StageResult` (a skipped one too) as it ends.
 
     Each stage starts from the constants the stages before it found (the first from
     ``pipeline.params``, loaded for the target model); an H stage's result replaces the element
@@ -432,6 +434,8 @@ def calibrate(
             why = f"model {model!r} has no constants for it ('free' has no \"{model}\" entry)"
             say(f"stage {i}/{n} {stage.name}: skipped: {why}")
             results.append(StageResult(stage.name, model, (), (), {}, None, why))
+            if stage_done is not None:
+                stage_done(results[-1])
             continue
         start = _as_model(params, stage_model)
         trials = tuple(t.id for t in data.trials)
@@ -474,6 +478,8 @@ def calibrate(
                 stage.name, stage_model, free, trials, params_to_values(start), result, skipped=""
             )
         )
+        if stage_done is not None:
+            stage_done(results[-1])
         kept = params.history if stage_model == "h" else result.params.history
         params, solver = Params(result.params.muscle, kept), result.solver
     assert solver is not None  # plan() refuses a pipeline in which no stage runs
