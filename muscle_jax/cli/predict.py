@@ -2,7 +2,10 @@
 (predict.json, predict.png); for its work loops, twitches and tetani also the analysis of the
 measured and of the predicted force side by side (analysis.csv, analysis.json, and a loop plot
 ``workloop-<trial>.png`` overlaying both loops of each work loop;
-:mod:`muscle_jax.analysis.predicted`)."""
+:mod:`muscle_jax.analysis.predicted`). predict.json also holds each trial's RMSE while
+stimulated and each stretch's or shortening's history measure (residual force enhancement or
+depression against the isometric trial at its final length, :mod:`fitting.compare`);
+``--traces`` writes every sample's measured and predicted force (traces.csv)."""
 
 from __future__ import annotations
 
@@ -10,13 +13,21 @@ import argparse
 import csv
 import io
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 from jax.sharding import Mesh
 
-from fitting.loss import make_batches, predict
+from fitting.compare import (
+    DEFAULT_WINDOW_S,
+    Traces,
+    history_level,
+    predict_trials,
+    reference_trial,
+    trial_kind,
+)
 from muscle_jax.analysis.plots import plot_workloop_overlay
 from muscle_jax.analysis.predicted import (
     CSV_COLUMNS,
@@ -31,6 +42,7 @@ from muscle_jax.budget import dataset_budget
 from muscle_jax.cli.analyze import DEFAULT_CONVENTION, TABLE_CSV, TABLE_JSON, parse_cycles
 from muscle_jax.cli.options import (
     PROG,
+    UsageError,
     add_cores,
     add_dataset_options,
     add_model_and_params,
@@ -49,13 +61,14 @@ from muscle_jax.files import display_path, write_text_atomic
 from muscle_jax.models import Params
 from muscle_jax.params import params_provenance
 from muscle_jax.plotting import plot_fit, save_figure
-from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
-from muscle_jax.status import first_failure, solver_status
 
 #: The files the command writes into its output folder for every dataset (for work loops,
-#: twitches and tetani also analysis.csv, analysis.json and a loop plot per work loop).
+#: twitches and tetani also analysis.csv, analysis.json and a loop plot per work loop; with
+#: ``--traces`` also traces.csv).
 RESULT_FILES = ("predict.json", "predict.png")
+#: The columns of traces.csv.
+TRACE_COLUMNS = ("trial", "time_s", "stimulated", "measured_N", "predicted_N")
 
 
 def add_parser(commands) -> None:
@@ -86,6 +99,20 @@ def add_parser(commands) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite earlier results")
     parser.add_argument("--json", action="store_true", help="print predict.json on stdout too")
     parser.add_argument(
+        "--traces",
+        action="store_true",
+        help="also write traces.csv: every sample's time, measured and predicted force",
+    )
+    parser.add_argument(
+        "--window",
+        type=float,
+        default=DEFAULT_WINDOW_S,
+        metavar="S",
+        help="history measure of each stretch and shortening: mean force over the last S "
+        "seconds of stimulation, against the isometric trial at its final length (default "
+        "%(default)s)",
+    )
+    parser.add_argument(
         "--cycles",
         metavar="K-M|K,L,...",
         help=f"work-loop cycles of {TABLE_CSV}, 1-based in the whole recording, e.g. 4-6 "
@@ -112,19 +139,49 @@ def dataset_traces(
 ):
     """Trial ids, and time (s), measured and simulated force (N) of each trial, by id; raises
     :class:`~muscle_jax.errors.SolverError` where a trial's simulation is not solved."""
-    time, measured, simulated = {}, {}, {}
-    statuses = []
-    for b in make_batches(data, params):
-        force, record = predict(model, params, b, {}, dt=dt, mesh=device_mesh, with_status=True)
-        statuses.append(solver_status(record, [f"trial {i}" for i in b.ids]))
-        force = gather(force)
-        for i, trial_id in enumerate(b.ids):
-            n = int(b.mask[i].sum())
-            time[trial_id] = b.protocols.time[i][:n]
-            measured[trial_id] = b.force[i][:n]
-            simulated[trial_id] = force[i][:n]
-    require_solved(first_failure(statuses))
-    return [t.id for t in data.trials], time, measured, simulated
+    traces = predict_trials(model, params, data, dt, device_mesh)
+    require_solved(traces.status)
+    return [t.id for t in data.trials], traces.time, traces.measured, traces.predicted
+
+
+def history_measures(data: Dataset, traces: Traces, window_s: float) -> dict[str, dict]:
+    """By trial id, each stretch's or shortening's history measure (N): mean force over the
+    last ``window_s`` of stimulation minus that of the isometric trial of ``data`` at its final
+    length (:func:`fitting.compare.reference_trial`), measured and predicted; ``None`` values
+    where there is no such trial. Other trials get their kind only."""
+    out: dict[str, dict] = {}
+    for trial in data.trials:
+        ref = reference_trial(trial, data.trials)
+        entry: dict = {"kind": trial_kind(trial), "reference": None if ref is None else ref.id}
+        if trial_kind(trial) in ("stretch", "shortening"):
+            entry["measured_N"] = entry["predicted_N"] = None
+        if ref is not None:
+            for key, force in (("measured_N", traces.measured), ("predicted_N", traces.predicted)):
+                entry[key] = history_level(
+                    force[trial.id], traces.time[trial.id], traces.stimulated[trial.id], window_s
+                ) - history_level(
+                    force[ref.id], traces.time[ref.id], traces.stimulated[ref.id], window_s
+                )
+        out[trial.id] = entry
+    return out
+
+
+def traces_csv(ids: list[str], traces: Traces) -> str:
+    """traces.csv: every sample of every trial, its time (s), whether stimulated, measured and
+    predicted force (N)."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(TRACE_COLUMNS)
+    for i in ids:
+        for t, on, m, f in zip(
+            traces.time[i],
+            traces.stimulated[i],
+            traces.measured[i],
+            traces.predicted[i],
+            strict=True,
+        ):
+            writer.writerow([i, repr(float(t)), int(on), repr(float(m)), repr(float(f))])
+    return buffer.getvalue()
 
 
 def time_step(args: argparse.Namespace) -> float:
@@ -204,13 +261,24 @@ def run(args: argparse.Namespace) -> int:
         analysed = measured_analyses(dataset.trials, **options)
     except AnalysisError as error:
         raise AnalysisError(f"{display_path(data_dir)}: {error}") from None
+    if not (math.isfinite(args.window) and args.window > 0):
+        raise UsageError(f"--window: must be a time > 0 s, got {args.window}")
     names = [*RESULT_FILES]
+    if args.traces:
+        names.append("traces.csv")
     if analysed:
         names += [TABLE_CSV, TABLE_JSON]
         names += [f"workloop-{i}.png" for i, a in analysed.items() if a.workloop is not None]
     target = claim_out(args, out, names, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
-    ids, time, measured, simulated = dataset_traces(args.model, params, dataset, dt, device_mesh)
+    traces = predict_trials(args.model, params, dataset, dt, device_mesh)
+    require_solved(traces.status)
+    ids, time, measured, simulated = (
+        [t.id for t in dataset.trials],
+        traces.time,
+        traces.measured,
+        traces.predicted,
+    )
     try:
         comparisons = [
             compare(t, analysed[t.id], simulated[t.id], **options)
@@ -220,6 +288,12 @@ def run(args: argparse.Namespace) -> int:
     except AnalysisError as error:
         raise AnalysisError(f"{display_path(data_dir)}: {error}") from None
     per_trial = {i: float(np.sqrt(np.mean((simulated[i] - measured[i]) ** 2))) for i in ids}
+    stimulated = {
+        i: float(np.sqrt(np.mean((simulated[i] - measured[i])[traces.stimulated[i]] ** 2)))
+        for i in ids
+        if traces.stimulated[i].any()
+    }
+    history = history_measures(dataset, traces, args.window)
     err = np.concatenate([simulated[i] - measured[i] for i in ids])
     rmse = float(np.sqrt(np.mean(err**2)))
     doc = finite_tree(
@@ -230,6 +304,9 @@ def run(args: argparse.Namespace) -> int:
             "trials": ids,
             "rmse_N": rmse,
             "per_trial_rmse_N": per_trial,
+            "per_trial_rmse_stimulated_N": stimulated,
+            "history": history,
+            "window_s": args.window,
             "n_samples": int(err.size),
             "dt_s": dt,
             "command": command_line(args),
@@ -242,6 +319,8 @@ def run(args: argparse.Namespace) -> int:
             plot_fit(ids, time, measured, simulated, title=title, label="predicted"), path
         ),
     }
+    if args.traces:
+        writers["traces.csv"] = lambda path: write_text_atomic(path, traces_csv(ids, traces))
     if comparisons:
         writers.update(analysis_writers(args, Path(data_dir), comparisons))
     files = target.write(writers)
@@ -252,6 +331,18 @@ def run(args: argparse.Namespace) -> int:
         for i in ids:
             print(f"  {i:>12}  RMSE {per_trial[i]:.4f} N")
         print(f"  all          RMSE {rmse:.4f} N")
+        for i, h in history.items():
+            if "measured_N" not in h:
+                continue
+            if h["measured_N"] is None:
+                print(f"  {i:>12}  {h['kind']}: no isometric trial at its final length")
+                continue
+            what = "enhancement" if h["kind"] == "stretch" else "depression"
+            print(
+                f"  {i:>12}  residual force {what} (against {h['reference']}, last "
+                f"{args.window:g} s): {h['measured_N']:.4f} N measured, {h['predicted_N']:.4f} N "
+                "predicted"
+            )
         for c in comparisons:
             for row in comparison_rows(c):
                 print("  " + _summary_line(row))
