@@ -274,8 +274,11 @@ def default_pipeline(
         history["h"] = ECCENTRIC["h"]
     active = of("isometric", "stretch", "shortening", "workloop", "other")
     stages.append(PipelineStage("history", _ids(active), history, steps=steps))
-    intervals = [float(np.min(np.diff(t.protocol.time))) for t in dataset.trials]
-    dt = min(DEFAULT_DT_S, *intervals) if intervals else DEFAULT_DT_S
+    # the sample interval of each trial (s); 1 ms unless a trial is sampled faster (a time
+    # column's rounding leaves 1 ms as 0.000999..., which is not shorter)
+    intervals = [float(np.median(np.diff(t.protocol.time))) for t in dataset.trials]
+    shortest = min(intervals, default=DEFAULT_DT_S)
+    dt = DEFAULT_DT_S if shortest > DEFAULT_DT_S * (1 - 1e-6) else shortest
     return Pipeline(
         model="mh",
         params=params,

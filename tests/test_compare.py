@@ -20,8 +20,8 @@ import pytest
 
 import muscle_jax as mj
 from fitting import compare as compare_lib
-from fitting.compare import paired_tests, reference_trial, split, trial_kind
-from fitting.pipeline import calibrate, load_pipeline
+from fitting.compare import default_pipeline, paired_tests, reference_trial, split, trial_kind
+from fitting.pipeline import PipelineError, calibrate, load_pipeline
 from muscle_jax import cli
 from muscle_jax.datasets import model_protocol
 from muscle_jax.params import params_to_values, save_params, with_values
@@ -390,3 +390,28 @@ def test_predict_gives_the_same_history_measure_and_traces(compared, data, tmp_p
         rmse = np.sqrt(np.mean(np.square(err)))
         assert predicted["per_trial_rmse_N"][tid] == pytest.approx(rmse, rel=1e-9)
         assert rows[tid]["rmse_N"] == pytest.approx(rmse, rel=1e-9)
+
+
+def test_default_pipeline_follows_the_trial_kinds(data):
+    whole = mj.load_dataset(data / "whole")
+    pipeline = default_pipeline(whole)
+    elements, history = pipeline.stages
+    assert elements.model == "h" and set(elements.trials) == {"iso_a", "iso_b"}
+    assert elements.free == ("F_o", "l_osee", "tau_rise", "tau_decay")  # no passive trial
+    assert set(history.trials) == {t.id for t in whole.trials}
+    assert history.free == {
+        "ed": ("A", "B", "C", "D"),
+        "mh": ("h_ec", "f_ec", "T_ec", "h_co", "f_co", "T_co"),
+        "mh_permanent": ("h_ec", "T_ec", "p_ec", "h_co", "T_co", "p_co"),
+        "h": ("fv_c_ec", "fv_b_ec"),
+    }
+    assert pipeline.dt_s == DT and pipeline.params == "rat_gm"
+    shortening = dataclasses.replace(
+        whole, trials=tuple(t for t in whole.trials if trial_kind(t) != "stretch")
+    )
+    assert "h" not in default_pipeline(shortening).stages[1].free  # H is skipped there
+    isometric = dataclasses.replace(
+        whole, trials=tuple(t for t in whole.trials if trial_kind(t) == "isometric")
+    )
+    with pytest.raises(PipelineError, match="none shows the history constants"):
+        default_pipeline(isometric)
