@@ -1,0 +1,999 @@
+"""Experiment design by Fisher information: which trials pin the history constants down.
+
+For a trial ``k`` with sampled force ``F_k(theta)`` (N, at the protocol's sample times) and
+independent Gaussian force noise of SD ``sigma`` (N), the Fisher information of the free constants
+``theta`` (their natural units, as :mod:`fitting.uncertainty` reports them) is::
+
+    I_k = J_k^T J_k / sigma**2,      J_k = d F_k / d theta        (samples x p)
+    I   = sum_k I_k                                                  (a design: a set of trials)
+    C   = I^-1,   SE_i = sqrt(C_ii),   rho_ij = C_ij / (SE_i SE_j)
+
+the Cramér-Rao bound, which is the Gauss-Newton covariance of a least-squares fit
+(:func:`fitting.uncertainty.uncertainty`, ``C = s**2 (J^T J)^-1``) with ``s = sigma``. ``J``
+comes from forward mode (one tangent per free constant) through the whole contraction, for a
+batch of candidate protocols in one ``vmap``-ped call (split across devices with ``mesh``, as
+:func:`muscle_jax.sweep`).
+
+Criteria, on the information in relative units ``I_rel = D I D`` with ``D = diag(|theta|)``
+(a relative change of each constant, so that constants of different units are comparable):
+
+- ``"D"`` (default): maximise ``log det I_rel`` (the volume of the confidence ellipsoid; the
+  choice of trials does not depend on the units, since ``log det I_rel = log det I + const``);
+- ``"A"``: minimise ``trace(I_rel^-1) = sum_i (SE_i / theta_i)**2``;
+- ``"se"``: minimise ``sum_{i in targets} (SE_i / theta_i)**2``, the named constants only.
+
+Bayesian design (a prior of a mean and SD per free constant): the criterion is averaged over
+``S`` draws of the constants from the prior, each with its own information.
+
+Search: greedy (each step adds the candidate that improves the criterion most; a ridge
+``epsilon I`` keeps the first picks, before ``I`` has full rank, well defined), then exchange
+(Fedorov): swap a chosen trial for a candidate while that improves the criterion.
+
+What it assumes: the model is right, the noise is white and Gaussian with a known SD, and the
+force is close to linear in the constants over their standard errors (local linearisation, at
+the current best guess or at each prior draw). ``docs/design.md`` shows how far that holds
+(:func:`check`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh
+
+from fitting.loss import TrialBatch, make_batches, predict
+from fitting.optimize import fit
+from muscle_jax.datasets import Dataset, Trial, model_protocol, subject_muscle
+from muscle_jax.elements import Muscle, optimum_mtc_length
+from muscle_jax.errors import MuscleJaxError
+from muscle_jax.models import Params
+from muscle_jax.params import (
+    FRACTION,
+    NEGATIVE,
+    NON_NEGATIVE,
+    POSITIVE,
+    params_to_values,
+    with_values,
+)
+from muscle_jax.protocols import SAMPLE_DT, Protocol
+from muscle_jax.pulse_protocols import WorkLoop, work_loop
+from muscle_jax.sharding import gather
+from muscle_jax.simulate import DEFAULT_DT
+from muscle_jax.status import SOLVED
+
+#: The criteria :func:`select` knows.
+CRITERIA = ("D", "A", "se")
+#: Force noise SD (N) when none is given: the noise of the reference dataset data/rat_gm.
+DEFAULT_NOISE_N = 0.02
+#: Candidates simulated per compiled call.
+CHUNK = 256
+#: Ratio of successive padded lengths of candidate buckets.
+BUCKET_RATIO = 1.5
+#: Ridge of the greedy search, relative to the mean diagonal of a candidate's relative information.
+RIDGE = 1e-6
+#: Time step (s) at which candidates are screened: on 256 MH ramps the diagonal of each
+#: trial's information differs from that at 0.1 ms by at most 1.4 % (docs/design.md).
+SCREEN_DT = 5e-4
+#: Recording after stimulation ends (s), as the paper's protocols.
+RELAXATION_S = 0.1
+
+
+# --- protocols from their manifest objects ---------------------------------------------------
+
+
+def _gate(t, on: float, off: float) -> np.ndarray:
+    eps = 1e-9
+    return ((t >= on - eps) & (t < off - eps)).astype(float)
+
+
+def _grid(t_end: float, sample_dt: float) -> np.ndarray:
+    return np.arange(round(t_end / sample_dt) + 1) * sample_dt
+
+
+def protocol_of(spec: Mapping[str, Any], *, sample_dt: float = SAMPLE_DT) -> Protocol:
+    """The :class:`~muscle_jax.protocols.Protocol` a manifest protocol object describes (lab
+    units: s, mm, mm/s, Hz), sampled every ``sample_dt`` s from 0 to its ``t_end_s``.
+
+    Kinds: ``"isometric"`` (``l_m_mm``); ``"isokinetic"`` (one ramp: ``l_m_start_mm``,
+    ``start_s``, ``velocity_mm_s``, ``duration_s``); ``"ramp_sequence"`` (``l_m_start_mm`` and
+    ``ramps``, a list of ``{start_s, velocity_mm_s, duration_s}``); ``"sinusoid"``
+    (``l_m_mm + amplitude_mm sin(2 pi frequency_Hz (t - start_s))`` for ``cycles`` whole
+    cycles); all with the stimulation gate on ``[stim_on_s, stim_off_s)``. ``"work_loop"``: the
+    fields of :class:`muscle_jax.pulse_protocols.WorkLoop` and ``l_m_mean_mm``.
+    """
+    kind = spec.get("kind")
+    if kind == "work_loop":
+        fields = {f.name for f in dataclasses.fields(WorkLoop)} - {"l_m_mean"}
+        loop = WorkLoop(
+            **{k: v for k, v in spec.items() if k in fields}, l_m_mean=spec["l_m_mean_mm"]
+        )
+        return work_loop(loop, sample_dt=sample_dt)
+    t_end = spec.get("t_end_s", spec.get("stim_off_s", 0.0) + RELAXATION_S)
+    t = _grid(t_end, sample_dt)
+    if kind == "isometric":
+        l_m = np.full_like(t, spec["l_m_mm"])
+    elif kind in ("isokinetic", "ramp_sequence"):
+        ramps = spec["ramps"] if kind == "ramp_sequence" else [spec]
+        l_m = np.full_like(t, spec["l_m_start_mm"])
+        for r in ramps:
+            l_m += r["velocity_mm_s"] * np.clip(t - r["start_s"], 0.0, r["duration_s"])
+    elif kind == "sinusoid":
+        f, start = spec["frequency_Hz"], spec["start_s"]
+        phase = np.clip(f * (t - start), 0.0, spec["cycles"])
+        l_m = spec["l_m_mm"] + spec["amplitude_mm"] * np.sin(2 * np.pi * phase)
+    else:
+        raise MuscleJaxError(f"unknown protocol kind {kind!r} in a design")
+    return Protocol(t, l_m, _gate(t, spec["stim_on_s"], spec["stim_off_s"]), sample_dt)
+
+
+def _isokinetic(l0, velocity, amplitude, *, start, after, stim_on) -> dict[str, Any]:
+    duration = amplitude / abs(velocity)
+    off = start + duration + after
+    return {
+        "kind": "isokinetic",
+        "velocity_mm_s": float(velocity),
+        "duration_s": float(duration),
+        "amplitude_mm": float(amplitude),
+        "start_s": float(start),
+        "after_s": float(after),
+        "stim_on_s": float(stim_on),
+        "stim_off_s": float(off),
+        "l_m_start_mm": float(l0 - 0.5 * velocity * duration),
+        "t_end_s": float(off + RELAXATION_S),
+    }
+
+
+def _sequence(l0, first, second, amplitude, hold, after) -> dict[str, Any]:
+    """Two ramps of ``amplitude`` mm (velocities ``first``, ``second`` mm/s, opposite signs)
+    with ``hold`` s between them, centred on ``l0``."""
+    start, d1, d2 = 0.1, amplitude / abs(first), amplitude / abs(second)
+    ramps = [
+        {"start_s": start, "velocity_mm_s": float(first), "duration_s": float(d1)},
+        {"start_s": start + d1 + hold, "velocity_mm_s": float(second), "duration_s": float(d2)},
+    ]
+    off = start + d1 + hold + d2 + after
+    return {
+        "kind": "ramp_sequence",
+        "l_m_start_mm": float(l0 - 0.5 * math.copysign(amplitude, first)),
+        "ramps": ramps,
+        "hold_s": float(hold),
+        "after_s": float(after),
+        "stim_on_s": 0.05,
+        "stim_off_s": float(off),
+        "t_end_s": float(off + RELAXATION_S),
+    }
+
+
+def _sinusoid(l0, frequency, amplitude, duration) -> dict[str, Any]:
+    cycles = max(1, round(frequency * duration))
+    start = 0.15
+    off = start + cycles / frequency + 0.05
+    return {
+        "kind": "sinusoid",
+        "l_m_mm": float(l0),
+        "frequency_Hz": float(frequency),
+        "amplitude_mm": float(amplitude),
+        "cycles": int(cycles),
+        "start_s": start,
+        "stim_on_s": 0.05,
+        "stim_off_s": float(off),
+        "t_end_s": float(off + RELAXATION_S),
+    }
+
+
+def _work_loop(l0, frequency, amplitude, phase, pulses) -> dict[str, Any]:
+    return {
+        "kind": "work_loop",
+        "frequency_Hz": float(frequency),
+        "amplitude_mm": float(amplitude),
+        "cycles": 2,
+        "phase": float(phase),
+        "pulses_per_cycle": int(pulses),
+        "pulse_rate_Hz": 300.0,
+        "pulse_width_ms": 0.5,
+        "rest_before_s": 0.1,
+        "rest_after_s": 0.1,
+        "l_m_mean_mm": float(l0),
+    }
+
+
+def _isometric(l_m, duration) -> dict[str, Any]:
+    off = 0.05 + duration
+    return {
+        "kind": "isometric",
+        "l_m_mm": float(l_m),
+        "stim_on_s": 0.05,
+        "stim_off_s": float(off),
+        "t_end_s": float(off + RELAXATION_S),
+    }
+
+
+#: The candidate space (lab units), each axis the values of the regular grid and the range
+#: that random candidates are drawn from (log-uniform for the positive axes marked so).
+SPEEDS_MM_S = (4.0, 8.0, 15.0, 27.0, 40.0, 60.0, 100.0, 150.0, 250.0, 400.0)
+AMPLITUDES_MM = (0.5, 1.0, 2.0, 4.0, 6.0)
+CENTRE_OFFSETS_MM = (-2.0, 0.0, 2.0)
+AFTER_S = (0.05, 0.2, 0.6)
+LEADS_S = (0.05, 0.15)
+SINE_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 35.0, 50.0, 75.0, 100.0, 150.0, 200.0)
+SINE_MM = (0.05, 0.1, 0.25, 0.5)
+LOOP_HZ = (2.0, 4.0, 6.0, 8.0, 12.0)
+#: Ramps shorter than this (s) are not offered: a few samples of the 1 kHz recording.
+MIN_RAMP_S = 0.002
+
+
+def candidate_grid(muscle: Muscle) -> list[dict[str, Any]]:
+    """The regular grid of candidate protocols around the optimum MTC length of ``muscle``
+    (:func:`protocol_of` describes each kind):
+
+    - single ramps (shortening and stretch) at :data:`SPEEDS_MM_S` over :data:`AMPLITUDES_MM`
+      (steps down to :data:`MIN_RAMP_S`), centred :data:`CENTRE_OFFSETS_MM` from the optimum,
+      after-periods :data:`AFTER_S`, stimulation from :data:`LEADS_S` before the ramp;
+    - stretch-shortening and shortening-stretch sequences, holds 0, 50 and 200 ms;
+    - small sinusoids at :data:`SINE_HZ` (1-200 Hz) of :data:`SINE_MM` during a tetanus;
+    - work loops at :data:`LOOP_HZ`, phases 0-0.875, 2-8 pulses a cycle;
+    - isometric contractions at nine lengths, stimulated 0.2, 0.6 or 1.1 s.
+    """
+    l_opt = float(optimum_mtc_length(muscle))
+    out: list[dict[str, Any]] = []
+    for speed, sign, amp, off, after, lead in itertools.product(
+        SPEEDS_MM_S, (-1.0, 1.0), AMPLITUDES_MM, CENTRE_OFFSETS_MM, AFTER_S, LEADS_S
+    ):
+        if MIN_RAMP_S <= amp / speed <= 0.5:
+            spec = _isokinetic(
+                l_opt + off, sign * speed, amp, start=0.05 + lead, after=after, stim_on=0.05
+            )
+            out.append(spec)
+    for v1, v2, amp, hold, after in itertools.product(
+        (8.0, 27.0, 60.0, 150.0),
+        (8.0, 27.0, 60.0, 150.0),
+        (1.0, 2.0, 4.0),
+        (0.0, 0.05, 0.2),
+        (0.05, 0.3),
+    ):
+        out.append(_sequence(l_opt, v1, -v2, amp, hold, after))
+        out.append(_sequence(l_opt, -v1, v2, amp, hold, after))
+    for f, amp, off, duration in itertools.product(SINE_HZ, SINE_MM, CENTRE_OFFSETS_MM, (0.2, 0.6)):
+        out.append(_sinusoid(l_opt + off, f, amp, duration))
+    for f, amp, phase, pulses in itertools.product(
+        LOOP_HZ, (0.5, 1.0, 2.0), np.arange(8) / 8, (2, 4, 8)
+    ):
+        out.append(_work_loop(l_opt, f, amp, phase, pulses))
+    for off, duration in itertools.product(np.linspace(-4.0, 4.0, 9), (0.2, 0.6, 1.1)):
+        out.append(_isometric(l_opt + off, duration))
+    return out
+
+
+def random_candidates(muscle: Muscle, n: int, *, seed: int = 0) -> list[dict[str, Any]]:
+    """``n`` candidates drawn from the ranges of :func:`candidate_grid` (speeds, amplitudes,
+    frequencies log-uniform; the rest uniform): 60 % single ramps, 15 % sequences, 15 %
+    sinusoids, 10 % work loops."""
+    rng = np.random.default_rng(seed)
+    l_opt = float(optimum_mtc_length(muscle))
+
+    def log_uniform(lo, hi):
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+    out: list[dict[str, Any]] = []
+    while len(out) < n:
+        u = rng.uniform()
+        if u < 0.6:
+            speed = log_uniform(SPEEDS_MM_S[0], SPEEDS_MM_S[-1])
+            amp = log_uniform(AMPLITUDES_MM[0], AMPLITUDES_MM[-1])
+            if not MIN_RAMP_S <= amp / speed <= 0.5:
+                continue
+            out.append(
+                _isokinetic(
+                    l_opt + rng.uniform(-2.0, 2.0),
+                    rng.choice((-1.0, 1.0)) * speed,
+                    amp,
+                    start=0.05 + rng.uniform(*LEADS_S),
+                    after=rng.uniform(AFTER_S[0], AFTER_S[-1]),
+                    stim_on=0.05,
+                )
+            )
+        elif u < 0.75:
+            sign = rng.choice((-1.0, 1.0))
+            out.append(
+                _sequence(
+                    l_opt,
+                    sign * log_uniform(8.0, 150.0),
+                    -sign * log_uniform(8.0, 150.0),
+                    rng.uniform(1.0, 4.0),
+                    rng.uniform(0.0, 0.2),
+                    rng.uniform(0.05, 0.3),
+                )
+            )
+        elif u < 0.9:
+            out.append(
+                _sinusoid(
+                    l_opt + rng.uniform(-2.0, 2.0),
+                    log_uniform(SINE_HZ[0], SINE_HZ[-1]),
+                    log_uniform(SINE_MM[0], SINE_MM[-1]),
+                    rng.uniform(0.2, 0.6),
+                )
+            )
+        else:
+            out.append(
+                _work_loop(
+                    l_opt,
+                    rng.uniform(LOOP_HZ[0], LOOP_HZ[-1]),
+                    rng.uniform(0.5, 2.0),
+                    rng.uniform(0.0, 0.95),
+                    int(rng.integers(2, 9)),
+                )
+            )
+    return out
+
+
+def duration_s(spec: Mapping[str, Any]) -> float:
+    """The recording time of a protocol object (s)."""
+    if spec.get("kind") == "work_loop":
+        return spec["rest_before_s"] + spec["cycles"] / spec["frequency_Hz"] + spec["rest_after_s"]
+    return float(spec["t_end_s"])
+
+
+# --- Fisher information ------------------------------------------------------------------------
+
+
+def _batch(protocols: Sequence[Protocol], muscles: Sequence[Muscle], n: int) -> TrialBatch:
+    """The protocols padded to ``n`` samples (length and stimulation held), masked, stacked:
+    the simulation is causal, so the padding changes nothing on the real samples."""
+    dt_s = protocols[0].sample_dt
+    time_ = protocols[0].time[0] + np.arange(n) * dt_s
+
+    def pad(a):
+        return np.concatenate([a, np.full(n - len(a), a[-1])])
+
+    l_m = np.stack([pad(np.asarray(p.l_m, float)) for p in protocols])
+    stim = np.stack([pad(np.asarray(p.stimulation, float)) for p in protocols])
+    mask = np.stack([np.arange(n) < len(p.time) for p in protocols]).astype(float)
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.asarray(xs, float), *muscles)
+    return TrialBatch(
+        protocols=Protocol(np.tile(time_, (len(protocols), 1)), l_m, stim, dt_s),
+        force=jnp.zeros_like(jnp.asarray(mask)),
+        mask=jnp.asarray(mask),
+        weights=jnp.asarray(mask),
+        scale=jnp.ones(len(protocols)),
+        muscles=stacked,
+        ids=("",) * len(protocols),
+    )
+
+
+@partial(jax.jit, static_argnames=("model", "names", "dt", "mesh"))
+def _information(theta, params, batch, *, model, names, dt, mesh):
+    """Per trial ``J^T J`` (``(trials, p, p)``, N² per unit of each constant) with
+    ``J = d F / d theta`` over the trial's real samples, and each trial's worst solver status."""
+
+    def force(th):
+        values = dict(zip(names, th, strict=True))
+        return predict(model, params, batch, values, dt=dt, mesh=mesh, with_status=True)
+
+    def along(tangent):
+        (_, record), (dF, _) = jax.jvp(force, (theta,), (tangent,))
+        return dF, record.status
+
+    columns, status = jax.vmap(along)(jnp.eye(len(names), dtype=theta.dtype))
+    columns = columns * batch.mask[None]
+    return jnp.einsum("itk,jtk->tij", columns, columns), jnp.max(status[0], axis=1)
+
+
+def _buckets(lengths: Sequence[int]) -> dict[int, list[int]]:
+    """Protocol indices by padded length: the first of the ladder ``200 * 1.5**k + 1`` samples at
+    or above each length, so that candidate sets of any size share a few compiled shapes."""
+    ladder = [round(200 * BUCKET_RATIO**k) + 1 for k in range(40)]
+    groups: dict[int, list[int]] = {}
+    for i, n in enumerate(lengths):
+        groups.setdefault(next(L for L in ladder if n <= L), []).append(i)
+    return dict(sorted(groups.items()))
+
+
+class Information(NamedTuple):
+    """The Fisher information of each trial, ``(trials, p, p)`` (per unit of each constant,
+    squared), and which trials' simulations did not solve (their information is zero)."""
+
+    per_trial: np.ndarray
+    failed: np.ndarray
+
+
+def trial_information(
+    model: str,
+    params: Params,
+    protocols: Sequence[Protocol],
+    names: Sequence[str],
+    *,
+    noise_N: float = DEFAULT_NOISE_N,
+    muscles: Sequence[Muscle] | None = None,
+    dt: float = DEFAULT_DT,
+    mesh: Mesh | None = None,
+    chunk: int = CHUNK,
+) -> Information:
+    """The Fisher information ``I_k = J_k^T J_k / noise_N**2`` of each protocol about the
+    constants ``names`` at their values in ``params`` (module docstring), ``J_k`` the forward-mode
+    Jacobian of the force sampled at the protocol's times (N per unit of each constant).
+
+    Protocols are grouped by length and padded to the group's rung of a fixed ladder of lengths
+    (:func:`_buckets`), then simulated ``chunk`` at a time (the last chunk of a group filled with
+    repeats, so every chunk of a group has one shape and one compiled program). ``muscles``: each
+    protocol's element constants (default ``params.muscle``); ``mesh`` splits each chunk across
+    its devices.
+    """
+    names = tuple(names)
+    if not noise_N > 0:
+        raise MuscleJaxError(f"the force noise SD must be positive, got {noise_N} N")
+    if not protocols:
+        raise MuscleJaxError("no protocols to evaluate")
+    values = params_to_values(params)
+    unknown = [n for n in names if n not in values]
+    if unknown:
+        raise MuscleJaxError(f"unknown constant(s) {unknown} for these parameters")
+    theta = jnp.asarray([values[n] for n in names], float)
+    muscles = [params.muscle] * len(protocols) if muscles is None else list(muscles)
+    p = len(names)
+    out = np.zeros((len(protocols), p, p))
+    failed = np.zeros(len(protocols), bool)
+    for longest, group in _buckets([len(pr.time) for pr in protocols]).items():
+        size = min(chunk, len(group))
+        for start in range(0, len(group), size):
+            idx = group[start : start + size]
+            filled = idx + [idx[-1]] * (size - len(idx))
+            batch = _batch([protocols[i] for i in filled], [muscles[i] for i in filled], longest)
+            info, status = _information(
+                theta, params, batch, model=model, names=names, dt=dt, mesh=mesh
+            )
+            info, status = gather(info)[: len(idx)], gather(status)[: len(idx)]
+            bad = (status != SOLVED) | ~np.all(np.isfinite(info), axis=(1, 2))
+            out[idx] = np.where(bad[:, None, None], 0.0, info) / noise_N**2
+            failed[idx] = bad
+    return Information(out, failed)
+
+
+# --- criteria and search -----------------------------------------------------------------------
+
+
+def relative(info: np.ndarray, values: Sequence[float]) -> np.ndarray:
+    """The information per relative change of each constant, ``D I D``, ``D = diag(|theta|)``
+    (a zero value counts as 1), for one matrix or a stack of them."""
+    v = np.asarray(values, float)
+    d = np.where(v != 0, np.abs(v), 1.0)
+    return info * d[:, None] * d[None, :]
+
+
+def criterion_values(
+    M: np.ndarray, criterion: str = "D", targets: Sequence[int] | None = None
+) -> np.ndarray:
+    """The criterion of relative information matrices ``M`` (``(..., p, p)``), larger better:
+    ``log det M`` (``"D"``; ``-inf`` where ``M`` is not positive definite), ``-trace(M^-1)``
+    (``"A"``) or ``-sum_{i in targets} (M^-1)_ii`` (``"se"``)."""
+    if criterion == "D":
+        sign, logdet = np.linalg.slogdet(M)
+        return np.where(sign > 0, logdet, -np.inf)
+    if criterion not in CRITERIA:
+        raise MuscleJaxError(f"unknown design criterion {criterion!r}; choose one of {CRITERIA}")
+    p = M.shape[-1]
+    idx = list(range(p)) if criterion == "A" or targets is None else list(targets)
+    with np.errstate(invalid="ignore"):
+        try:
+            inv = np.linalg.inv(M)
+        except np.linalg.LinAlgError:
+            return np.full(M.shape[:-2], -np.inf)
+    diag = np.diagonal(inv, axis1=-2, axis2=-1)[..., idx]
+    ok = np.all(diag > 0, axis=-1) & np.all(np.isfinite(diag), axis=-1)
+    return np.where(ok, -np.sum(diag, axis=-1), -np.inf)
+
+
+class Selection(NamedTuple):
+    """The trials a search chose (candidate indices, in the order they were added, exchanges in
+    place), the criterion after each greedy addition (with the ridge), the criterion of the final
+    design (no ridge; averaged over the prior draws in a Bayesian design) and the exchanges made."""
+
+    chosen: list[int]
+    greedy_path: list[float]
+    value: float
+    exchanges: int
+
+
+def select(
+    candidates: np.ndarray,
+    k: int | None = None,
+    *,
+    criterion: str = "D",
+    targets: Sequence[int] | None = None,
+    cost: Sequence[float] | None = None,
+    budget: float | None = None,
+    exchange: bool = True,
+    base: np.ndarray | None = None,
+) -> Selection:
+    """Choose trials from ``candidates`` (relative information, ``(n, p, p)``, or
+    ``(draws, n, p, p)`` for a Bayesian design, the criterion then averaged over the draws) that
+    maximise :func:`criterion_values` of their sum: ``k`` of them, or as many as fit in
+    ``budget`` (the sum of their ``cost``, e.g. recording seconds). Each candidate is used at most
+    once. ``base``: information of trials already made (``(p, p)`` or ``(draws, p, p)``).
+
+    Greedy: each step adds the candidate that gives the best criterion of ``base + ridge I +
+    chosen + candidate`` (ridge :data:`RIDGE` times the mean diagonal of a candidate). Then,
+    with ``exchange``, Fedorov's exchange: swap a chosen trial for an unchosen candidate where that
+    improves the criterion (without the ridge), best swap first, until no swap does.
+    """
+    F = np.asarray(candidates, float)
+    if F.ndim == 3:
+        F = F[None]
+    draws, n, p, _ = F.shape
+    if (k is None) == (budget is None):
+        raise MuscleJaxError("give the number of trials or the recording-time budget, not both")
+    cost_ = np.ones(n) if cost is None else np.asarray(cost, float)
+    limit = float(k) if budget is None else float(budget)
+    if budget is None:
+        cost_ = np.ones(n)
+        if not 1 <= k <= n:
+            raise MuscleJaxError(f"cannot choose {k} trials from {n} candidates")
+    B = np.zeros((draws, p, p)) if base is None else np.broadcast_to(base, (draws, p, p))
+    ridge = RIDGE * float(np.mean(np.diagonal(F, axis1=-2, axis2=-1)))
+    eye = np.eye(p) * max(ridge, 1e-300)
+
+    def score(M, extra):
+        return np.mean(criterion_values(M[:, None] + extra, criterion, targets), axis=0)
+
+    chosen: list[int] = []
+    path: list[float] = []
+    M = B + eye
+    spent = 0.0
+    free = np.ones(n, bool)
+    while True:
+        fits = free & (spent + cost_ <= limit + 1e-9)
+        if not np.any(fits):
+            break
+        s = np.where(fits, score(M, F), -np.inf)
+        best = int(np.argmax(s))
+        if not np.isfinite(s[best]) and criterion == "D" and chosen:
+            break
+        chosen.append(best)
+        free[best] = False
+        spent += cost_[best]
+        M = M + F[:, best]
+        path.append(float(s[best]))
+    swaps = 0
+    if exchange and chosen:
+        M = B + F[:, chosen].sum(axis=1)
+        current = float(np.mean(criterion_values(M, criterion, targets)))
+        improved = True
+        while improved and swaps < 10 * len(chosen):
+            improved = False
+            best_gain, best_swap = 0.0, None
+            for j, c in enumerate(chosen):
+                without = M - F[:, c]
+                room = limit - (spent - cost_[c])
+                fits = free & (cost_ <= room + 1e-9)
+                s = np.where(fits, score(without, F), -np.inf)
+                cand = int(np.argmax(s))
+                gain = s[cand] - current
+                if np.isfinite(s[cand]) and gain > 1e-10 * max(1.0, abs(current)) + best_gain:
+                    best_gain, best_swap = gain, (j, cand)
+                elif not np.isfinite(current) and np.isfinite(s[cand]):
+                    best_gain, best_swap = np.inf, (j, cand)
+            if best_swap is not None:
+                j, cand = best_swap
+                old = chosen[j]
+                M = M - F[:, old] + F[:, cand]
+                spent += cost_[cand] - cost_[old]
+                free[old], free[cand] = True, False
+                chosen[j] = cand
+                current = float(np.mean(criterion_values(M, criterion, targets)))
+                swaps += 1
+                improved = True
+    M = B + F[:, chosen].sum(axis=1)
+    return Selection(chosen, path, float(np.mean(criterion_values(M, criterion, targets))), swaps)
+
+
+class Errors(NamedTuple):
+    """Predicted standard errors (the constants' units) and correlations of a design."""
+
+    stderr: dict[str, float]
+    correlation: list[list[float]]
+
+
+def predicted_errors(info: np.ndarray, names: Sequence[str]) -> Errors:
+    """``SE_i = sqrt((I^-1)_ii)`` and ``rho_ij`` from the information ``I`` (infinite standard
+    errors where ``I`` is singular)."""
+    names = tuple(names)
+    try:
+        C = np.linalg.inv(info)
+        se = np.sqrt(np.diag(C))
+        ok = np.all(np.isfinite(se)) and np.all(np.diag(C) > 0)
+    except np.linalg.LinAlgError:
+        ok = False
+    if not ok:
+        p = len(names)
+        return Errors({n: math.inf for n in names}, np.eye(p).tolist())
+    corr = C / np.outer(se, se)
+    return Errors({n: float(s) for n, s in zip(names, se, strict=True)}, corr.tolist())
+
+
+def max_correlation(correlation: Sequence[Sequence[float]]) -> float:
+    """The largest ``|rho_ij|``, ``i != j``."""
+    R = np.abs(np.asarray(correlation, float))
+    np.fill_diagonal(R, 0.0)
+    return float(np.max(R)) if R.size else 0.0
+
+
+# --- designs -----------------------------------------------------------------------------------
+
+
+class Reference(NamedTuple):
+    """A reference design: its protocol objects and traces, the subject it was recorded from,
+    that subject's element overrides and the muscle they make."""
+
+    specs: list[dict[str, Any]]
+    protocols: list[Protocol]
+    subject: str | None
+    overrides: dict[str, float]
+    muscle: Muscle
+
+
+def reference_design(dataset: Dataset, base: Muscle, subject: str | None = None) -> Reference:
+    """The trials of one subject of ``dataset`` (default: the first subject that has trials), as
+    a reference design: for data/rat_gm, the paper's 14 protocols of one muscle."""
+    subjects = [t.subject for t in dataset.trials]
+    subject = subject if subject is not None else subjects[0]
+    trials = [t for t in dataset.trials if t.subject == subject]
+    if not trials:
+        raise MuscleJaxError(f"the dataset has no trials of subject {subject!r}")
+    overrides = dict(dataset.subjects.get(subject, {})) if subject is not None else {}
+    return Reference(
+        specs=[{k: v for k, v in t.info.items() if k != "role"} for t in trials],
+        protocols=[model_protocol(t) for t in trials],
+        subject=subject,
+        overrides=overrides,
+        muscle=subject_muscle(dataset, trials[0], base),
+    )
+
+
+def prior_draws(
+    params: Params, prior: Mapping[str, tuple[float, float]], draws: int, *, seed: int = 0
+) -> list[Params]:
+    """``draws`` parameter sets with the constants of ``prior`` (name: ``(mean, sd)``, their
+    units) drawn from independent normal distributions, each draw of the wrong sign for its
+    constant (a decay rate positive, a fraction outside [0, 1]) drawn again."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(draws):
+        values = {}
+        for name, (mean, sd) in prior.items():
+            if not (math.isfinite(mean) and math.isfinite(sd) and sd >= 0):
+                raise MuscleJaxError(f"prior of {name}: mean and SD must be finite, SD >= 0")
+            for _ in range(1000):
+                v = float(rng.normal(mean, sd))
+                if _admissible(name, v):
+                    break
+            else:
+                raise MuscleJaxError(f"prior of {name}: no draw of the admissible sign")
+            values[name] = v
+        out.append(with_values(params, values))
+    return out
+
+
+def _admissible(name: str, v: float) -> bool:
+    if name in NEGATIVE:
+        return v < 0
+    if name in POSITIVE:
+        return v > 0
+    if name in NON_NEGATIVE:
+        return v >= 0
+    if name in FRACTION:
+        return 0 <= v <= 1
+    return True
+
+
+class DesignResult(NamedTuple):
+    """A chosen design and the reference it is compared with (units: the constants' own;
+    information per unit squared; ``gains``: the criterion's increase as each chosen trial is
+    added in order, with the greedy ridge, so the first ``p - 1`` gains mostly measure the ridge).
+    """
+
+    model: str
+    free: tuple[str, ...]
+    values: dict[str, float]
+    noise_N: float
+    criterion: str
+    chosen: list[dict[str, Any]]
+    chosen_protocols: list[Protocol]
+    gains: list[float]
+    information: np.ndarray
+    predicted: Errors
+    reference: Errors | None
+    reference_information: np.ndarray | None
+    candidates: int
+    failed: int
+    exchanges: int
+    seconds: float
+
+
+def design(
+    model: str,
+    params: Params,
+    free: Sequence[str],
+    *,
+    trials: int | None = None,
+    seconds: float | None = None,
+    noise_N: float = DEFAULT_NOISE_N,
+    candidates: Sequence[Mapping[str, Any]] | None = None,
+    reference: Reference | None = None,
+    criterion: str = "D",
+    targets: Sequence[str] | None = None,
+    prior: Mapping[str, tuple[float, float]] | None = None,
+    draws: int = 8,
+    seed: int = 0,
+    dt: float = DEFAULT_DT,
+    screen_dt: float | None = SCREEN_DT,
+    mesh: Mesh | None = None,
+) -> DesignResult:
+    """Choose ``trials`` protocols (or as many as ``seconds`` of recording hold) from
+    ``candidates`` (default :func:`candidate_grid` of ``params.muscle``) that maximise the
+    ``criterion`` (:data:`CRITERIA`; ``targets`` name the constants of ``"se"``) of the Fisher
+    information about ``free`` at their values in ``params``, for force noise of SD ``noise_N``
+    (N); with a ``prior`` (name: ``(mean, sd)``), the criterion averaged over ``draws`` draws
+    from it.
+
+    The candidates are screened at the time step ``screen_dt`` (s; ``None``: at ``dt``), the
+    chosen trials and the reference simulated again at ``dt``: their predicted standard errors
+    and correlations (at ``params``) and the ``gains`` come from that second pass.
+    """
+    t0 = time.perf_counter()
+    free = tuple(free)
+    if not free:
+        raise MuscleJaxError("name at least one constant to design for")
+    if len(set(free)) != len(free):
+        raise MuscleJaxError(f"a constant is named twice in {list(free)}")
+    known = params_to_values(params)
+    unknown = [n for n in free if n not in known]
+    if unknown:
+        raise MuscleJaxError(f"unknown constant(s) {unknown} for model {model!r}")
+    if criterion not in CRITERIA:
+        raise MuscleJaxError(f"unknown design criterion {criterion!r}; choose one of {CRITERIA}")
+    target_idx = None
+    if criterion == "se":
+        missing = [n for n in targets or () if n not in free]
+        if not targets or missing:
+            raise MuscleJaxError("criterion 'se' needs target constants among the free ones")
+        target_idx = [free.index(n) for n in targets]
+    specs = [dict(s) for s in (candidate_grid(params.muscle) if candidates is None else candidates)]
+    protocols = [protocol_of(s) for s in specs]
+    values = [known[n] for n in free]
+    points = [params] if prior is None else prior_draws(params, prior, draws, seed=seed)
+    if prior is not None:
+        extra = [n for n in prior if n not in free]
+        if extra:
+            raise MuscleJaxError(f"the prior names constants that are not free: {extra}")
+    screen = dt if screen_dt is None else max(screen_dt, dt)
+    stack_, failed = [], np.zeros(len(specs), bool)
+    for point in points:
+        info = trial_information(
+            model, point, protocols, free, noise_N=noise_N, dt=screen, mesh=mesh
+        )
+        stack_.append(relative(info.per_trial, values))
+        failed |= info.failed
+    F = np.stack(stack_)
+    cost = [duration_s(s) for s in specs]
+    # The chosen trials are simulated again at dt; one that does not solve there is dropped
+    # from the candidates and the search repeated.
+    for _ in range(len(specs)):
+        F[:, failed] = 0.0
+        sel = select(F, trials, criterion=criterion, targets=target_idx, cost=cost, budget=seconds)
+        fine = trial_information(
+            model, params, [protocols[i] for i in sel.chosen], free, noise_N=noise_N, dt=dt
+        )
+        if not np.any(fine.failed):
+            break
+        failed[np.asarray(sel.chosen)[fine.failed]] = True
+    chosen_info = fine.per_trial.sum(axis=0)
+    ridge = RIDGE * float(np.mean(np.diagonal(F, axis1=-2, axis2=-1))) * np.eye(len(free))
+    steps = np.cumsum(relative(fine.per_trial, values), axis=0) + ridge
+    path = criterion_values(steps, criterion, target_idx)
+    gains = [float(path[0])] + [float(y - x) for x, y in itertools.pairwise(path)]
+    ref_errors = ref_info = None
+    if reference is not None:
+        ref_info = trial_information(
+            model,
+            params._replace(muscle=reference.muscle),
+            reference.protocols,
+            free,
+            noise_N=noise_N,
+            dt=dt,
+        ).per_trial.sum(axis=0)
+        ref_errors = predicted_errors(ref_info, free)
+    return DesignResult(
+        model=model,
+        free=free,
+        values=dict(zip(free, values, strict=True)),
+        noise_N=noise_N,
+        criterion=criterion,
+        chosen=[specs[i] for i in sel.chosen],
+        chosen_protocols=[protocols[i] for i in sel.chosen],
+        gains=gains,
+        information=chosen_info,
+        predicted=predicted_errors(chosen_info, free),
+        reference=ref_errors,
+        reference_information=ref_info,
+        candidates=len(specs),
+        failed=int(np.sum(failed)),
+        exchanges=sel.exchanges,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+# --- the design as a dataset, and its check by simulation ---------------------------------------
+
+
+def trial_ids(specs: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Ids of a design's trials: ``d01_isokinetic`` and so on, in order."""
+    width = max(2, len(str(len(specs))))
+    return [f"d{i + 1:0{width}d}_{s['kind']}" for i, s in enumerate(specs)]
+
+
+def manifest(
+    result: DesignResult,
+    *,
+    muscle: str,
+    subject: str | None = None,
+    overrides: Mapping[str, float] | None = None,
+    command: str = "",
+) -> dict[str, Any]:
+    """The chosen design as a dataset manifest (docs/datasets.md): one trial per chosen protocol,
+    its ``protocol`` object describing it in lab units (:func:`protocol_of`), its ``file`` the
+    CSV to be recorded, or simulated by :func:`fill`."""
+    subjects = {subject: dict(overrides or {})} if subject is not None else {}
+    trials = []
+    for trial_id, spec in zip(trial_ids(result.chosen), result.chosen, strict=True):
+        entry: dict[str, Any] = {"id": trial_id, "file": f"{trial_id}.csv"}
+        if subject is not None:
+            entry["subject"] = subject
+        entry["protocol"] = dict(spec)
+        entry["role"] = "design"
+        trials.append(entry)
+    return {
+        "format": "muscle-jax-dataset/1",
+        "muscle": muscle,
+        "temperature_C": None,
+        "provenance": "An experiment design: protocols chosen by Fisher information for the "
+        f"{result.model.upper()} constants {', '.join(result.free)}. The force is yet to be "
+        "recorded (or simulated: fitting.design.fill).",
+        "synthetic": True,
+        "subjects": subjects,
+        "generator": {
+            "design": {
+                "model": result.model,
+                "free": list(result.free),
+                "values": result.values,
+                "noise_N": result.noise_N,
+                "criterion": result.criterion,
+                "command": command,
+            }
+        },
+        "trials": trials,
+    }
+
+
+def simulated_forces(
+    model: str,
+    params: Params,
+    protocols: Sequence[Protocol],
+    *,
+    dt: float = DEFAULT_DT,
+    muscles: Sequence[Muscle] | None = None,
+) -> list[np.ndarray]:
+    """The noise-free force of each protocol (N, at its sample times)."""
+    muscles = [params.muscle] * len(protocols) if muscles is None else list(muscles)
+    out: list[np.ndarray] = [np.zeros(0)] * len(protocols)
+    for longest, group in _buckets([len(p.time) for p in protocols]).items():
+        batch = _batch([protocols[i] for i in group], [muscles[i] for i in group], longest)
+        F, record = predict(model, params, batch, {}, dt=dt, with_status=True)
+        F, status = gather(F), gather(record.status)
+        for row, i in enumerate(group):
+            if np.any(status[row] != SOLVED):
+                raise MuscleJaxError(f"protocol {i} of the design: the force balance is not solved")
+            out[i] = F[row, : len(protocols[i].time)]
+    return out
+
+
+def design_dataset(
+    specs: Sequence[Mapping[str, Any]],
+    forces: Sequence[np.ndarray],
+    *,
+    muscle: str,
+    provenance: str,
+    ids: Sequence[str] | None = None,
+    protocols: Sequence[Protocol] | None = None,
+) -> Dataset:
+    """A :class:`~muscle_jax.datasets.Dataset` (no subjects) of the protocols and forces given."""
+    ids = trial_ids(specs) if ids is None else list(ids)
+    protocols = [protocol_of(s) for s in specs] if protocols is None else list(protocols)
+    trials = tuple(
+        Trial(i, None, p, np.asarray(f, float), {**dict(s), "role": "design"})
+        for i, s, p, f in zip(ids, specs, protocols, forces, strict=True)
+    )
+    return Dataset(muscle, None, provenance, True, {}, trials)
+
+
+def fill(
+    model: str,
+    params: Params,
+    specs: Sequence[Mapping[str, Any]],
+    *,
+    noise_N: float = 0.0,
+    seed: int = 0,
+    dt: float = DEFAULT_DT,
+    muscle: str = "simulated muscle",
+) -> Dataset:
+    """A design's trials with the force ``model`` predicts at ``params`` plus white Gaussian
+    noise of SD ``noise_N`` (N), as a dataset (``muscle_jax.write_dataset`` writes it)."""
+    protocols = [protocol_of(s) for s in specs]
+    rng = np.random.default_rng(seed)
+    forces = [
+        F + rng.normal(0.0, noise_N, F.shape) if noise_N > 0 else F
+        for F in simulated_forces(model, params, protocols, dt=dt)
+    ]
+    return design_dataset(
+        specs,
+        forces,
+        muscle=muscle,
+        provenance=f"SIMULATED by the {model.upper()} model of muscle_jax, noise SD {noise_N} N",
+        protocols=protocols,
+    )
+
+
+class Check(NamedTuple):
+    """Realised against predicted standard errors: the SD over repeated fits to noisy simulated
+    data of each constant (its units), the fitted values ``(repeats, p)``, and how many fits
+    converged."""
+
+    stderr: dict[str, float]
+    estimates: np.ndarray
+    converged: int
+
+
+def check(
+    model: str,
+    params: Params,
+    protocols: Sequence[Protocol],
+    free: Sequence[str],
+    *,
+    repeats: int,
+    noise_N: float = DEFAULT_NOISE_N,
+    seed: int = 0,
+    dt: float = DEFAULT_DT,
+    steps: int = 30,
+) -> Check:
+    """Simulate ``protocols`` at ``params``, add noise of SD ``noise_N`` (N) ``repeats`` times
+    (seeded), fit ``free`` to each from ``params`` (Levenberg-Marquardt, :func:`fitting.fit`)
+    and return the SD of the estimates (``ddof = 1``): the realised standard errors that the
+    predicted ones claim."""
+    if repeats < 2:
+        raise MuscleJaxError(f"a check needs at least 2 repeats, got {repeats}")
+    free = tuple(free)
+    clean = simulated_forces(model, params, protocols, dt=dt)
+    rng = np.random.default_rng(seed)
+    specs = [{"kind": "recorded"}] * len(protocols)
+    ids = [f"t{i:03d}" for i in range(len(protocols))]
+    estimates, converged = [], 0
+    for _ in range(repeats):
+        noisy = [F + rng.normal(0.0, noise_N, F.shape) for F in clean]
+        data = design_dataset(
+            specs, noisy, muscle="check", provenance="check", ids=ids, protocols=protocols
+        )
+        result = fit(
+            model, params, make_batches(data, params), free, optimizer="lm", steps=steps, dt=dt
+        )
+        estimates.append([result.values[n] for n in free])
+        converged += bool(result.converged)
+    E = np.asarray(estimates)
+    sd = np.std(E, axis=0, ddof=1)
+    return Check({n: float(s) for n, s in zip(free, sd, strict=True)}, E, converged)
