@@ -5,7 +5,8 @@ Floors: :mod:`fitting.transforms` (unconstrained variables), :mod:`fitting.loss`
 masked loss over trials), :mod:`fitting.optimize` (optax L-BFGS / Adam, or optimistix's
 Levenberg-Marquardt from :mod:`fitting.least_squares`; several starts),
 :mod:`fitting.uncertainty` (Gauss-Newton standard errors), :mod:`fitting.recipes` (the paper's
-staged procedure), :mod:`fitting.pipeline` (a staged calibration described in a file).
+staged procedure), :mod:`fitting.pipeline` (a staged calibration described in a file),
+:mod:`fitting.design` (experiment design by Fisher information: ``from fitting import design``).
 """
 
 from fitting.loss import TrialBatch, make_batches, residuals, weighted_loss

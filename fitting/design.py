@@ -76,8 +76,6 @@ CRITERIA = ("D", "A", "se")
 DEFAULT_NOISE_N = 0.02
 #: Candidates simulated per compiled call.
 CHUNK = 256
-#: Ratio of successive padded lengths of candidate buckets.
-BUCKET_RATIO = 1.5
 #: Ridge of the greedy search, relative to the mean diagonal of a candidate's relative information.
 RIDGE = 1e-6
 #: Time step (s) at which candidates are screened: on 256 MH ramps the diagonal of each
@@ -387,14 +385,23 @@ def _information(theta, params, batch, *, model, names, dt, mesh):
     return jnp.einsum("itk,jtk->tij", columns, columns), jnp.max(status[0], axis=1)
 
 
-def _buckets(lengths: Sequence[int]) -> dict[int, list[int]]:
-    """Protocol indices by padded length: the first of the ladder ``200 * 1.5**k + 1`` samples at
-    or above each length, so that candidate sets of any size share a few compiled shapes."""
-    ladder = [round(200 * BUCKET_RATIO**k) + 1 for k in range(40)]
+def _buckets(lengths: Sequence[int], *, one: bool = False) -> dict[int, list[int]]:
+    """Protocol indices by padded length: the first rung of the ladder ``110 * 2**k + 1``
+    samples at or above each length (or, with ``one``, above the longest), so that candidate sets
+    of any size share a few compiled shapes (each compile of the information takes tens of
+    seconds, more than the padding costs)."""
+    ladder = [110 * 2**k + 1 for k in range(1, 40)]
     groups: dict[int, list[int]] = {}
+    top = max(lengths)
     for i, n in enumerate(lengths):
-        groups.setdefault(next(L for L in ladder if n <= L), []).append(i)
+        groups.setdefault(next(L for L in ladder if (top if one else n) <= L), []).append(i)
     return dict(sorted(groups.items()))
+
+
+def _chunk(n: int, chunk: int) -> int:
+    """Trials per compiled call for a group of ``n``: ``chunk``, or the power of two at or
+    above ``n`` where that is smaller (fewer distinct shapes to compile)."""
+    return min(chunk, 1 << max(n - 1, 0).bit_length())
 
 
 class Information(NamedTuple):
@@ -416,14 +423,16 @@ def trial_information(
     dt: float = DEFAULT_DT,
     mesh: Mesh | None = None,
     chunk: int = CHUNK,
+    one: bool = False,
 ) -> Information:
     """The Fisher information ``I_k = J_k^T J_k / noise_N**2`` of each protocol about the
     constants ``names`` at their values in ``params`` (module docstring), ``J_k`` the forward-mode
     Jacobian of the force sampled at the protocol's times (N per unit of each constant).
 
     Protocols are grouped by length and padded to the group's rung of a fixed ladder of lengths
-    (:func:`_buckets`), then simulated ``chunk`` at a time (the last chunk of a group filled with
-    repeats, so every chunk of a group has one shape and one compiled program). ``muscles``: each
+    (:func:`_buckets`; ``one``: all in one group), then simulated ``chunk`` at a time (the last
+    chunk of a group filled with repeats, so every chunk of a group has one shape and one
+    compiled program). ``muscles``: each
     protocol's element constants (default ``params.muscle``); ``mesh`` splits each chunk across
     its devices.
     """
@@ -441,8 +450,8 @@ def trial_information(
     p = len(names)
     out = np.zeros((len(protocols), p, p))
     failed = np.zeros(len(protocols), bool)
-    for longest, group in _buckets([len(pr.time) for pr in protocols]).items():
-        size = min(chunk, len(group))
+    for longest, group in _buckets([len(pr.time) for pr in protocols], one=one).items():
+        size = _chunk(len(group), chunk)
         for start in range(0, len(group), size):
             idx = group[start : start + size]
             filled = idx + [idx[-1]] * (size - len(idx))
@@ -783,33 +792,37 @@ def design(
         failed |= info.failed
     F = np.stack(stack_)
     cost = [duration_s(s) for s in specs]
-    # The chosen trials are simulated again at dt; one that does not solve there is dropped
-    # from the candidates and the search repeated.
+    # The chosen trials are simulated again at dt, with the reference in the same compiled
+    # call; a chosen trial that does not solve there is dropped and the search repeated.
+    ref_protocols = [] if reference is None else list(reference.protocols)
+    ref_muscles = [] if reference is None else [reference.muscle] * len(ref_protocols)
     for _ in range(len(specs)):
         F[:, failed] = 0.0
         sel = select(F, trials, criterion=criterion, targets=target_idx, cost=cost, budget=seconds)
+        k = len(sel.chosen)
         fine = trial_information(
-            model, params, [protocols[i] for i in sel.chosen], free, noise_N=noise_N, dt=dt
-        )
-        if not np.any(fine.failed):
-            break
-        failed[np.asarray(sel.chosen)[fine.failed]] = True
-    chosen_info = fine.per_trial.sum(axis=0)
-    ridge = RIDGE * float(np.mean(np.diagonal(F, axis1=-2, axis2=-1))) * np.eye(len(free))
-    steps = np.cumsum(relative(fine.per_trial, values), axis=0) + ridge
-    path = criterion_values(steps, criterion, target_idx)
-    gains = [float(path[0])] + [float(y - x) for x, y in itertools.pairwise(path)]
-    ref_errors = ref_info = None
-    if reference is not None:
-        ref_info = trial_information(
             model,
-            params._replace(muscle=reference.muscle),
-            reference.protocols,
+            params,
+            [protocols[i] for i in sel.chosen] + ref_protocols,
             free,
             noise_N=noise_N,
+            muscles=[params.muscle] * k + ref_muscles,
             dt=dt,
-        ).per_trial.sum(axis=0)
-        ref_errors = predicted_errors(ref_info, free)
+            mesh=mesh,
+            one=True,
+        )
+        if not np.any(fine.failed[:k]):
+            break
+        failed[np.asarray(sel.chosen)[fine.failed[:k]]] = True
+    if np.any(fine.failed[k:]):
+        raise MuscleJaxError("a trial of the reference design does not solve its force balance")
+    chosen_info = fine.per_trial[:k].sum(axis=0)
+    ridge = RIDGE * float(np.mean(np.diagonal(F, axis1=-2, axis2=-1))) * np.eye(len(free))
+    steps = np.cumsum(relative(fine.per_trial[:k], values), axis=0) + ridge
+    path = criterion_values(steps, criterion, target_idx)
+    gains = [float(path[0])] + [float(y - x) for x, y in itertools.pairwise(path)]
+    ref_info = fine.per_trial[k:].sum(axis=0) if reference is not None else None
+    ref_errors = predicted_errors(ref_info, free) if ref_info is not None else None
     return DesignResult(
         model=model,
         free=free,

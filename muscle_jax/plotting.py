@@ -145,3 +145,55 @@ def plot_fit(ids, time, measured, fitted, *, title: str, label: str = "fitted") 
         if i == 0:
             ax.legend(fontsize="x-small", loc="best")
     return fig
+
+
+def plot_design(
+    labels, time, length, stimulation, gains, names, stderr, reference_stderr, *, title: str
+) -> Figure:
+    """An experiment design: (a) each chosen protocol's MTC length (mm, relative to its start,
+    stacked 1 mm apart) over time (s), stimulated stretches drawn thick; (b) the criterion's
+    increase as each trial was added; (c) the predicted standard errors of the design and of the
+    reference design, relative to the reference's (log scale).
+
+    ``time``, ``length`` and ``stimulation`` are lists of arrays, one per trial in ``labels``;
+    ``stderr`` and ``reference_stderr`` map ``names`` to standard errors (the latter may be
+    empty)."""
+    fig = _figure(11.0, 1.0 + 0.45 * max(len(labels), 6))
+    fig.suptitle(title)
+    grid = fig.add_gridspec(2, 2, width_ratios=[2, 1])
+    ax = fig.add_subplot(grid[:, 0])
+    for i, (t, l_m, s) in enumerate(zip(time, length, stimulation, strict=True)):
+        y = np.asarray(l_m) - np.asarray(l_m)[0] - 3.0 * i
+        ax.plot(t, y, color="0.6", linewidth=0.8)
+        ax.plot(t, np.where(np.asarray(s) > 0, y, np.nan), color="C3", linewidth=1.6)
+        ax.text(
+            float(np.asarray(t)[-1]), -3.0 * i, f" {labels[i]}", fontsize="x-small", va="center"
+        )
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("MTC length change (mm), trials 3 mm apart")
+    ax.set_yticks([])
+    ax.set_title("(a) chosen protocols (red: stimulated)", fontsize="small")
+    ax_gain = fig.add_subplot(grid[0, 1])
+    ax_gain.bar(np.arange(1, len(gains) + 1), gains, color="C0")
+    ax_gain.set_xlabel("trial (order added)")
+    ax_gain.set_ylabel("criterion increase")
+    ax_gain.set_title("(b) information each trial adds", fontsize="small")
+    ax_se = fig.add_subplot(grid[1, 1])
+    x = np.arange(len(names))
+    ref = np.array([reference_stderr.get(n, np.nan) for n in names], float)
+    base = np.where(np.isfinite(ref) & (ref > 0), ref, 1.0)
+    ax_se.bar(
+        x - 0.2,
+        [stderr[n] / b for n, b in zip(names, base, strict=True)],
+        0.4,
+        color="C2",
+        label="chosen",
+    )
+    if reference_stderr:
+        ax_se.bar(x + 0.2, ref / base, 0.4, color="0.6", label="reference")
+    ax_se.set_yscale("log")
+    ax_se.set_xticks(x, names, fontsize="small")
+    ax_se.set_ylabel("SE / reference SE")
+    ax_se.set_title("(c) predicted standard errors", fontsize="small")
+    ax_se.legend(fontsize="x-small")
+    return fig

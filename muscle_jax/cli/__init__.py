@@ -4,10 +4,11 @@ force traces, and regenerate the paper's figures.
 A thin layer over the library, and the one place where the simulator and the fitting layer meet.
 Each command is a module of its own with ``add_parser(commands)`` and ``run(args)``:
 :mod:`~muscle_jax.cli.simulate`, :mod:`~muscle_jax.cli.sweep`, :mod:`~muscle_jax.cli.fit`,
-:mod:`~muscle_jax.cli.calibrate`, :mod:`~muscle_jax.cli.compare`, :mod:`~muscle_jax.cli.predict`,
-:mod:`~muscle_jax.cli.reproduce`, :mod:`~muscle_jax.cli.analyze` and :mod:`~muscle_jax.cli.import_`;
-the options they share are in :mod:`muscle_jax.cli.options`, the writing of their results in
-:mod:`muscle_jax.cli.output`. This module holds the parser and :func:`main`.
+:mod:`~muscle_jax.cli.calibrate`, :mod:`~muscle_jax.cli.compare`, :mod:`~muscle_jax.cli.design`,
+:mod:`~muscle_jax.cli.predict`, :mod:`~muscle_jax.cli.reproduce`, :mod:`~muscle_jax.cli.analyze` and
+:mod:`~muscle_jax.cli.import_`; the options they share are in :mod:`muscle_jax.cli.options`, the
+writing of their results in :mod:`muscle_jax.cli.output`. This module holds the parser and
+:func:`main`.
 
 Exit status: 0 on success, 1 when an output cannot be written (``cli.output.WriteError``;
 nothing reached the output folder), 2 for bad input (bad arguments, parameter sets,
@@ -27,6 +28,7 @@ from muscle_jax.cli import (
     analyze,
     calibrate,
     compare,
+    design,
     fit,
     import_,
     predict,
@@ -61,6 +63,7 @@ COMMANDS = {
     "fit": fit,
     "calibrate": calibrate,
     "compare": compare,
+    "design": design,
     "predict": predict,
     "reproduce": reproduce,
     "import": import_,

@@ -1,0 +1,193 @@
+"""Experiment design (fitting.design): the Fisher information against finite differences and the
+fit's Gauss-Newton covariance, the search against brute force, the manifest against the loader.
+
+Tiny protocols (0.3 s at dt 1 ms, as the sample interval) and two free constants keep it fast;
+the compiled functions are shared through module-scoped fixtures.
+"""
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+import muscle_jax as mj
+from fitting import design as fd
+from fitting.loss import make_batches
+from fitting.uncertainty import gauss_newton
+from muscle_jax.elements import optimum_mtc_length
+from muscle_jax.params import params_to_values, with_values
+
+DT = 1e-3
+NAMES = ("T_ec", "h_ec")
+NOISE = 0.02
+
+
+def _ramp(l0, velocity, amplitude, after=0.05):
+    spec = fd._isokinetic(l0, velocity, amplitude, start=0.06, after=after, stim_on=0.02)
+    spec["t_end_s"] = spec["stim_off_s"] + 0.02
+    return spec
+
+
+@pytest.fixture(scope="module")
+def setting():
+    params = mj.load_params(None, model="mh")
+    l0 = float(optimum_mtc_length(params.muscle))
+    specs = [
+        _ramp(l0, -40.0, 2.0),
+        _ramp(l0, 20.0, 1.0),
+        _ramp(l0 - 1.0, -100.0, 3.0),
+        _ramp(l0 + 1.0, 30.0, 2.0),
+        _ramp(l0, -10.0, 1.0, after=0.1),
+        _ramp(l0, 200.0, 1.0),
+    ]
+    protocols = [fd.protocol_of(s) for s in specs]
+    info = fd.trial_information("mh", params, protocols, NAMES, noise_N=NOISE, dt=DT)
+    return params, specs, protocols, info
+
+
+def test_protocol_of_matches_the_isokinetic_ramp(setting):
+    params = setting[0]
+    ramp = mj.Ramp(-27.0, duration=0.1, start=0.1, after=0.05)
+    expected = mj.isokinetic(ramp, muscle=params.muscle)
+    l0 = float(optimum_mtc_length(params.muscle))
+    got = fd.protocol_of(fd._isokinetic(l0, -27.0, 2.7, start=0.1, after=0.05, stim_on=0.05))
+    np.testing.assert_allclose(got.time, expected.time, atol=1e-12)
+    np.testing.assert_allclose(got.l_m, expected.l_m, atol=1e-9)
+    np.testing.assert_array_equal(got.stimulation, expected.stimulation)
+
+
+def test_information_matches_central_differences(setting):
+    params, _, protocols, info = setting
+    assert not np.any(info.failed)
+    values = params_to_values(params)
+    columns = []
+    for name in NAMES:
+        h = 1e-5 * abs(values[name])
+        up = fd.simulated_forces(
+            "mh", with_values(params, {name: values[name] + h}), protocols, dt=DT
+        )
+        down = fd.simulated_forces(
+            "mh", with_values(params, {name: values[name] - h}), protocols, dt=DT
+        )
+        columns.append([(u - d) / (2 * h) for u, d in zip(up, down, strict=True)])
+    for k in range(len(protocols)):
+        J = np.stack([columns[i][k] for i in range(len(NAMES))], axis=1)
+        expected = J.T @ J / NOISE**2
+        np.testing.assert_allclose(
+            info.per_trial[k], expected, rtol=2e-5, atol=1e-8 * np.abs(expected).max()
+        )
+
+
+def test_predicted_stderr_equals_the_fit_gauss_newton_stderr(setting):
+    params, specs, protocols, _ = setting
+    data = fd.fill("mh", params, specs, noise_N=NOISE, seed=3, dt=DT)
+    values = [params_to_values(params)[n] for n in NAMES]
+    unc = gauss_newton("mh", params, make_batches(data, params), NAMES, values, dt=DT)
+    info = fd.trial_information(
+        "mh", params, protocols, NAMES, noise_N=unc.residual_sd, dt=DT
+    ).per_trial.sum(axis=0)
+    errors = fd.predicted_errors(info, NAMES)
+    for name in NAMES:
+        assert errors.stderr[name] == pytest.approx(unc.stderr[name], rel=1e-8)
+    np.testing.assert_allclose(errors.correlation, unc.correlation, atol=1e-10)
+
+
+def test_log_det_criterion_is_numpy_log_det(setting):
+    _, _, _, info = setting
+    M = fd.relative(info.per_trial[:3].sum(axis=0), [-6.23, 4.671])
+    assert fd.criterion_values(M, "D") == pytest.approx(np.log(np.linalg.det(M)), rel=1e-12)
+    assert fd.criterion_values(M, "A") == pytest.approx(-np.trace(np.linalg.inv(M)), rel=1e-12)
+    assert fd.criterion_values(M, "se", [1]) == pytest.approx(-np.linalg.inv(M)[1, 1], rel=1e-12)
+
+
+def _brute_force(F, k, criterion, targets=None):
+    best = -np.inf
+    for subset in itertools.combinations(range(F.shape[1]), k):
+        M = F[:, list(subset)].sum(axis=1)
+        best = max(best, float(np.mean(fd.criterion_values(M, criterion, targets))))
+    return best
+
+
+@pytest.mark.parametrize(("criterion", "k"), [("D", 2), ("D", 3), ("A", 2), ("se", 3)])
+def test_greedy_and_exchange_find_the_best_subset(setting, criterion, k):
+    params, _, _, info = setting
+    values = [params_to_values(params)[n] for n in NAMES]
+    F = fd.relative(info.per_trial, values)[None]
+    targets = [0] if criterion == "se" else None
+    sel = fd.select(F, k, criterion=criterion, targets=targets)
+    assert len(set(sel.chosen)) == k
+    M = F[:, sel.chosen].sum(axis=1)
+    assert sel.value == pytest.approx(float(fd.criterion_values(M, criterion, targets)[0]))
+    assert sel.value == pytest.approx(_brute_force(F, k, criterion, targets), rel=1e-9)
+
+
+def test_bayesian_selection_maximises_the_mean_over_draws(setting):
+    params, _, protocols, _ = setting
+    values = [params_to_values(params)[n] for n in NAMES]
+    draws = fd.prior_draws(params, {"T_ec": (-6.23, 1.5), "h_ec": (4.671, 1.0)}, 2, seed=1)
+    F = np.stack(
+        [
+            fd.relative(
+                fd.trial_information("mh", p, protocols, NAMES, noise_N=NOISE, dt=DT).per_trial,
+                values,
+            )
+            for p in draws
+        ]
+    )
+    sel = fd.select(F, 2)
+    assert sel.value == pytest.approx(_brute_force(F, 2, "D"), rel=1e-9)
+
+
+def test_a_time_budget_is_respected_and_filled(setting):
+    params, specs, _, info = setting
+    values = [params_to_values(params)[n] for n in NAMES]
+    cost = [fd.duration_s(s) for s in specs]
+    budget = sum(sorted(cost)[:3]) + 1e-6
+    sel = fd.select(fd.relative(info.per_trial, values), criterion="D", cost=cost, budget=budget)
+    spent = sum(cost[i] for i in sel.chosen)
+    assert spent <= budget
+    left = [c for i, c in enumerate(cost) if i not in sel.chosen]
+    assert min(left) > budget - spent
+
+
+def test_design_manifest_fills_and_loads(setting, tmp_path):
+    params, specs, _, _ = setting
+    result = fd.design(
+        "mh", params, NAMES, trials=2, candidates=specs, dt=DT, screen_dt=None, noise_N=NOISE
+    )
+    assert result.candidates == len(specs) and len(result.chosen) == 2
+    doc = fd.manifest(result, muscle="test muscle")
+    assert [t["protocol"] for t in doc["trials"]] == result.chosen
+    data = fd.fill("mh", params, result.chosen, dt=DT, muscle="test muscle")
+    mj.write_dataset(data, tmp_path / "filled")
+    written = json.loads((tmp_path / "filled" / "manifest.json").read_text())
+    assert [t["protocol"] for t in written["trials"]] == result.chosen
+    loaded = mj.load_dataset(tmp_path / "filled")
+    for trial, spec in zip(loaded.trials, result.chosen, strict=True):
+        expected = fd.protocol_of(spec)
+        np.testing.assert_allclose(trial.protocol.l_m, expected.l_m, rtol=1e-9)
+        np.testing.assert_array_equal(trial.protocol.stimulation, expected.stimulation)
+
+
+def test_check_realises_the_predicted_stderr(setting):
+    params, _, protocols, info = setting
+    chosen = protocols[:3]
+    predicted = fd.predicted_errors(info.per_trial[:3].sum(axis=0), NAMES)
+    result = fd.check("mh", params, chosen, NAMES, repeats=24, noise_N=NOISE, seed=5, dt=DT)
+    assert result.converged == 24
+    # The SD of 24 draws lies within 35 % of the true SD with probability above 0.99.
+    for name in NAMES:
+        assert result.stderr[name] == pytest.approx(predicted.stderr[name], rel=0.35)
+
+
+def test_bad_input_is_refused(setting):
+    params, specs, protocols, _ = setting
+    with pytest.raises(mj.MuscleJaxError, match="noise SD must be positive"):
+        fd.trial_information("mh", params, protocols, NAMES, noise_N=0.0, dt=DT)
+    with pytest.raises(mj.MuscleJaxError, match="unknown constant"):
+        fd.design("mh", params, ("nope",), trials=1, candidates=specs, dt=DT)
+    with pytest.raises(mj.MuscleJaxError, match="cannot choose 9 trials"):
+        fd.select(np.zeros((3, 2, 2)), 9)
+    with pytest.raises(mj.MuscleJaxError, match="unknown protocol kind"):
+        fd.protocol_of({"kind": "jump"})
