@@ -176,7 +176,8 @@ def test_check_realises_the_predicted_stderr(setting):
     predicted = fd.predicted_errors(info.per_trial[:3].sum(axis=0), NAMES)
     result = fd.check("mh", params, chosen, NAMES, repeats=24, noise_N=NOISE, seed=5, dt=DT)
     assert result.converged == 24
-    # The SD of 24 draws lies within 35 % of the true SD with probability above 0.99.
+    # The SD of 24 Gaussian draws lies within 35 % of the true SD with probability 0.984
+    # (chi-squared, 23 degrees of freedom); the seed is fixed.
     for name in NAMES:
         assert result.stderr[name] == pytest.approx(predicted.stderr[name], rel=0.35)
 
@@ -191,3 +192,32 @@ def test_bad_input_is_refused(setting):
         fd.select(np.zeros((3, 2, 2)), 9)
     with pytest.raises(mj.MuscleJaxError, match="unknown protocol kind"):
         fd.protocol_of({"kind": "jump"})
+
+
+def test_cli_prints_the_contract_and_writes_the_files(tmp_path, capsys):
+    from muscle_jax.cli import main
+
+    out = tmp_path / "design"
+    argv = ["design", "--model", "mh", "--free", ",".join(NAMES), "--trials", "2"]
+    argv += ["--candidates", "4", "--dt", str(DT), "--cores", "1", "--out", str(out), "--json"]
+    assert main([*argv, "--no-cache"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    keys = {"model", "free", "chosen", "predicted_stderr", "reference_stderr"}
+    keys |= {"predicted_correlation", "reference_correlation", "seconds"}
+    assert keys <= set(doc)
+    assert doc["free"] == list(NAMES) and len(doc["chosen"]) == 2
+    assert json.loads((out / "design.json").read_text()) == doc
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [t["protocol"] for t in manifest["trials"]] == doc["chosen"]
+    assert (out / "design.png").stat().st_size > 0
+    for name in NAMES:
+        assert 0 < doc["predicted_stderr"][name] < float("inf")
+        assert 0 < doc["reference_stderr"][name] < float("inf")
+
+
+def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
+    from muscle_jax.cli import main
+
+    assert main(["design", "--model", "mh", "--noise", "0", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--noise" in err[0]
