@@ -539,12 +539,13 @@ def select(
     draws, n, p, _ = F.shape
     if (k is None) == (budget is None):
         raise MuscleJaxError("give the number of trials or the recording-time budget, not both")
-    cost_ = np.ones(n) if cost is None else np.asarray(cost, float)
-    limit = float(k) if budget is None else float(budget)
-    if budget is None:
-        cost_ = np.ones(n)
+    if k is not None:
         if not 1 <= k <= n:
             raise MuscleJaxError(f"cannot choose {k} trials from {n} candidates")
+        cost_, limit = np.ones(n), float(k)
+    else:
+        cost_ = np.ones(n) if cost is None else np.asarray(cost, float)
+        limit = float(budget)  # type: ignore[arg-type]
     B = np.zeros((draws, p, p)) if base is None else np.broadcast_to(base, (draws, p, p))
     ridge = RIDGE * float(np.mean(np.diagonal(F, axis1=-2, axis2=-1)))
     eye = np.eye(p) * max(ridge, 1e-300)
@@ -617,7 +618,7 @@ def predicted_errors(info: np.ndarray, names: Sequence[str]) -> Errors:
     try:
         C = np.linalg.inv(info)
         se = np.sqrt(np.diag(C))
-        ok = np.all(np.isfinite(se)) and np.all(np.diag(C) > 0)
+        ok = bool(np.all(np.isfinite(se)) and np.all(np.diag(C) > 0))
     except np.linalg.LinAlgError:
         ok = False
     if not ok:

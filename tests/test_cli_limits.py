@@ -166,6 +166,7 @@ DT_COMMANDS = {
     "fit": ["fit", "--model", "mh", "--trials", "m1_ramp_-27"],
     "predict": ["predict", "--model", "mh", "--trials", "m1_ramp_-27"],
     "reproduce": ["reproduce"],
+    "design": ["design", "--model", "mh"],
 }
 BAD_DTS = {
     "1e-300": "CE steps per sample = ",

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from fitting.design import (
+    CHUNK,
     CRITERIA,
     DEFAULT_NOISE_N,
     check,
@@ -20,11 +21,13 @@ from fitting.design import (
     random_candidates,
     reference_design,
 )
+from muscle_jax.budget import estimate
 from muscle_jax.cli.options import (
     REFERENCE_DATA,
     UsageError,
     add_cores,
     add_model_and_params,
+    check_request,
     command_line,
     finite_tree,
     mesh,
@@ -37,10 +40,13 @@ from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.datasets import load_dataset
 from muscle_jax.files import write_text_atomic
 from muscle_jax.plotting import plot_design, save_figure
+from muscle_jax.protocols import SAMPLE_DT
 from muscle_jax.simulate import DEFAULT_DT
 
 #: The files the command writes into its output folder.
 RESULT_FILES = ("design.json", "manifest.json", "design.png")
+#: Samples of the longest rung a candidate of the space is padded to (1.76 s at 1 kHz).
+LONGEST_SAMPLES = 1761
 #: The constants of interest when ``--free`` is not given.
 DEFAULT_FREE = {
     "h": ("fv_k", "fv_vmax", "fv_c_ec", "fv_b_ec"),
@@ -176,6 +182,18 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--candidates must be at least 1, got {args.candidates}")
     noise = noise_level(args.noise)
     prior = _prior(args.prior)
+    # One compiled call of the screening pass: CHUNK candidates padded to the longest rung.
+    check_request(
+        args,
+        estimate(
+            f"design: a batch of {CHUNK} candidates",
+            contractions=CHUNK,
+            samples=CHUNK * LONGEST_SAMPLES,
+            sample_dt=SAMPLE_DT,
+            dt=args.dt,
+            fields=1 + 2 * len(free),
+        ),
+    )
     data_dir = args.data if args.data is not None else REFERENCE_DATA
     dataset = load_dataset(data_dir)
     reference = reference_design(dataset, params.muscle, args.subject)
