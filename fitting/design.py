@@ -490,12 +490,14 @@ def criterion_values(
         raise MuscleJaxError(f"unknown design criterion {criterion!r}; choose one of {CRITERIA}")
     p = M.shape[-1]
     idx = list(range(p)) if criterion == "A" or targets is None else list(targets)
-    with np.errstate(invalid="ignore"):
-        try:
-            inv = np.linalg.inv(M)
-        except np.linalg.LinAlgError:
-            return np.full(M.shape[:-2], -np.inf)
-    diag = np.diagonal(inv, axis1=-2, axis2=-1)[..., idx]
+    # Singular matrices are replaced by the identity before inverting (one singular member
+    # would make numpy refuse the whole stack) and scored -inf below.
+    sign, _ = np.linalg.slogdet(M)
+    singular = sign <= 0
+    safe = np.where(singular[..., None, None], np.eye(p), M)
+    with np.errstate(invalid="ignore", over="ignore"):
+        inv = np.linalg.inv(safe)
+    diag = np.where(singular[..., None], np.nan, np.diagonal(inv, axis1=-2, axis2=-1))[..., idx]
     ok = np.all(diag > 0, axis=-1) & np.all(np.isfinite(diag), axis=-1)
     return np.where(ok, -np.sum(diag, axis=-1), -np.inf)
 

@@ -101,6 +101,18 @@ def test_log_det_criterion_is_numpy_log_det(setting):
     assert fd.criterion_values(M, "se", [1]) == pytest.approx(-np.linalg.inv(M)[1, 1], rel=1e-12)
 
 
+def test_a_singular_member_scores_minus_infinity_alone():
+    M = np.stack([2.0 * np.eye(2), np.zeros((2, 2)), np.array([[2.0, 1.0], [1.0, 1.0]])])
+    for criterion, targets in (("A", None), ("se", [1])):
+        got = fd.criterion_values(M, criterion, targets)
+        assert got[1] == -np.inf
+        for i in (0, 2):
+            inv = np.linalg.inv(M[i])
+            expected = -(np.trace(inv) if criterion == "A" else inv[1, 1])
+            assert got[i] == pytest.approx(expected, rel=1e-12)
+    assert fd.criterion_values(M, "D")[1] == -np.inf
+
+
 def _brute_force(F, k, criterion, targets=None):
     best = -np.inf
     for subset in itertools.combinations(range(F.shape[1]), k):
