@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -252,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
         "command": command,
     }
     if args.check is not None:
+        started = time.perf_counter()
         mine = check(
             args.model,
             params,
@@ -278,8 +280,8 @@ def run(args: argparse.Namespace) -> int:
             "fits": args.check,
             "converged": mine.converged,
             "reference_converged": theirs.converged,
+            "seconds": time.perf_counter() - started,
         }
-        doc["seconds"] = result.seconds
     doc = finite_tree(doc)
     muscle = dataset.muscle
     man = manifest(
