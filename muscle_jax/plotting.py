@@ -150,10 +150,10 @@ def plot_fit(ids, time, measured, fitted, *, title: str, label: str = "fitted") 
 def plot_design(
     labels, time, length, stimulation, gains, names, stderr, reference_stderr, *, title: str
 ) -> Figure:
-    """An experiment design: (a) each chosen protocol's MTC length (mm, relative to its start,
-    stacked 1 mm more than the largest excursion apart) over time (s), stimulated stretches
-    drawn thick; (b) the criterion's increase as each trial was added; (c) the predicted standard
-    errors of the design and of the reference design, relative to the reference's (log scale).
+    """An experiment design: (a) each chosen protocol's MTC length (mm) over time (s), each in a
+    band of its own excursion, the bands 1 mm apart, stimulated stretches drawn thick; (b) the
+    criterion's increase as each trial was added; (c) the predicted standard errors of the
+    design and of the reference design, relative to the reference's (log scale).
 
     ``time``, ``length`` and ``stimulation`` are lists of arrays, one per trial in ``labels``;
     ``stderr`` and ``reference_stderr`` map ``names`` to standard errors (the latter may be
@@ -162,17 +162,18 @@ def plot_design(
     fig.suptitle(title)
     grid = fig.add_gridspec(2, 2, width_ratios=[2, 1])
     ax = fig.add_subplot(grid[:, 0])
-    spans = [float(np.ptp(np.asarray(l_m))) for l_m in length]
-    gap = max(spans, default=0.0) + 1.0
+    top = 0.0
     for i, (t, l_m, s) in enumerate(zip(time, length, stimulation, strict=True)):
-        y = np.asarray(l_m) - np.asarray(l_m)[0] - gap * i
+        l_m = np.asarray(l_m)
+        y = l_m - np.max(l_m) + top
+        top -= float(np.ptp(l_m)) + 1.0
         ax.plot(t, y, color="0.6", linewidth=0.8)
         ax.plot(t, np.where(np.asarray(s) > 0, y, np.nan), color="C3", linewidth=1.6)
         ax.text(
             float(np.asarray(t)[-1]), float(y[-1]), f" {labels[i]}", fontsize="x-small", va="center"
         )
     ax.set_xlabel("time (s)")
-    ax.set_ylabel(f"MTC length change (mm), trials {gap:.3g} mm apart")
+    ax.set_ylabel("MTC length (mm), each trial in its own band, 1 mm apart")
     ax.set_yticks([])
     ax.set_title("(a) chosen protocols (red: stimulated)", fontsize="small")
     ax_gain = fig.add_subplot(grid[0, 1])
