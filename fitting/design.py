@@ -78,8 +78,9 @@ DEFAULT_NOISE_N = 0.02
 CHUNK = 256
 #: Ridge of the greedy search, relative to the mean diagonal of a candidate's relative information.
 RIDGE = 1e-6
-#: Time step (s) at which candidates are screened: on 256 MH ramps the diagonal of each
-#: trial's information differs from that at 0.1 ms by at most 1.4 % (docs/design.md).
+#: Time step (s) at which candidates are screened: on 256 MH ramps the square root of each
+#: diagonal element of a trial's information differed from that at 0.1 ms by at most 1.4 %
+#: (docs/design.md, "Two time steps").
 SCREEN_DT = 5e-4
 #: Recording after stimulation ends (s), as the paper's protocols.
 RELAXATION_S = 0.1
