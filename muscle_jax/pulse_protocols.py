@@ -46,6 +46,7 @@ from muscle_jax.elements import Muscle
 from muscle_jax.errors import ProtocolError
 from muscle_jax.models import Model, Params
 from muscle_jax.protocols import SAMPLE_DT, STIM_ON, Protocol, _grid, _mid_length, stack
+from muscle_jax.schemes import DEFAULT_SCHEME
 from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT, Trace
 from muscle_jax.status import SolverStatus, solver_status
@@ -400,20 +401,22 @@ def workloop_sweep(
     dt: float = DEFAULT_DT,
     sample_dt: float = SAMPLE_DT,
     mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ) -> WorkLoopSweep:
     """Work loops simulated in one vmapped call (:func:`muscle_jax.sweep`), like the velocities
     of :func:`muscle_jax.isokinetic_sweep`.
 
     Loops of different lengths (frequencies, cycles, rests) are padded with rest to the longest
     (:func:`pad_with_rest`); the simulation being causal, the padding changes nothing before it,
-    so each loop's cycles are analysed on its own samples.
+    so each loop's cycles are analysed on its own samples. ``scheme``: the integration scheme
+    (:func:`muscle_jax.simulate`).
     """
     if not loops:
         raise ProtocolError("no work loops to simulate")
     protocols = [work_loop(loop, muscle=params.muscle, sample_dt=sample_dt) for loop in loops]
     longest = max(len(p.time) for p in protocols)
     batch = stack([pad_with_rest(p, longest) for p in protocols])
-    traces = sweep(model, params, batch, dt=dt, dtype=jnp.float64, mesh=mesh)
+    traces = sweep(model, params, batch, dt=dt, dtype=jnp.float64, mesh=mesh, scheme=scheme)
     force = gather(traces.F)
     analyses = [
         analyze_simulated(loop, p, force[i, : len(p.time)])

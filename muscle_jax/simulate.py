@@ -32,6 +32,7 @@ from muscle_jax.models import MODELS, Model, Params
 from muscle_jax.models.base import SOLVED, force_status, observe, solve_status
 from muscle_jax.params import check_params
 from muscle_jax.protocols import Protocol, check_protocol
+from muscle_jax.schemes import DEFAULT_SCHEME, check_scheme, sdirk2_step
 
 #: Default integration step (s). Halving it moves no force sample of the paper's protocols by more
 #: than 0.5 % F_o for any model (docs/numerics.md; ``python benchmarks/convergence.py``).
@@ -159,16 +160,37 @@ def _remat_scan(interval, state, xs, chunk: int):
     )
 
 
-@partial(jax.jit, static_argnames=("model", "dt", "iterations", "dtype", "remat_steps"))
+def _stepper(model: Model, scheme: str):
+    """``(params, state, l_start, l_end, S, dt, iterations) -> state``: one CE step of
+    ``scheme`` from MTC length ``l_start`` to ``l_end`` (mm)."""
+    if scheme == "backward_euler":
+        return lambda p, state, l_start, l_end, S, dt, iterations: model.step(
+            p, state, l_end, S, dt, iterations
+        )
+    if model.dynamics is None:
+        raise ProtocolError(f"model {model.name!r} has no dynamics for the scheme {scheme!r}")
+    return partial(sdirk2_step, model.dynamics)
+
+
+@partial(jax.jit, static_argnames=("model", "dt", "iterations", "dtype", "remat_steps", "scheme"))
 def _simulate(
-    model: Model, params: Params, protocol: Protocol, dt, iterations, dtype, remat_steps
+    model: Model,
+    params: Params,
+    protocol: Protocol,
+    dt,
+    iterations,
+    dtype,
+    remat_steps,
+    scheme=DEFAULT_SCHEME,
 ) -> Trace:
     params = _cast(params, dtype)
     time, l_m, stim = (
         jnp.asarray(x, dtype) for x in (protocol.time, protocol.l_m, protocol.stimulation)
     )
     n_sub = substeps(protocol, dt)
-    fractions = jnp.arange(1, n_sub + 1, dtype=dtype) / n_sub
+    steps = jnp.arange(n_sub + 1, dtype=dtype) / n_sub
+    fractions = (steps[:-1], steps[1:])
+    step = _stepper(model, scheme)
 
     def solved(state):
         return state.residual, solve_status(params.muscle, state.residual, state.dl, dt)
@@ -182,8 +204,8 @@ def _simulate(
 
         def one_step(carry, fraction):
             state, worst, code = carry
-            l_now = l_start + (l_end - l_start) * fraction
-            state = model.step(params, state, l_now, S, dt, iterations)
+            l_before, l_now = (l_start + (l_end - l_start) * f for f in fraction)
+            state = step(params, state, l_before, l_now, S, dt, iterations)
             residual, status = solved(state)
             return (state, jnp.maximum(worst, residual), jnp.maximum(code, status)), None
 
@@ -217,6 +239,7 @@ def simulate(
     iterations: int = NEWTON_ITERATIONS,
     dtype: Any = jnp.float64,
     remat_steps: int = REMAT_STEPS,
+    scheme: str = DEFAULT_SCHEME,
 ) -> Trace:
     """Simulate one contraction of ``model`` with ``params`` driven by ``protocol``.
 
@@ -234,6 +257,9 @@ def simulate(
       remat_steps: CE steps per rematerialised chunk of the scan (rounded down to whole samples,
         at least one); 0 turns checkpointing off. Only the gradient's memory and time depend on
         it: the values are those of the plain scan.
+      scheme: ``"backward_euler"`` (default; first order) or ``"sdirk2"`` (two-stage SDIRK,
+        second order, two scalar solves per step; :mod:`muscle_jax.schemes`, docs/numerics.md,
+        "The SDIRK scheme").
 
     Raises :class:`~muscle_jax.errors.ParameterError` or
     :class:`~muscle_jax.errors.ProtocolError` for invalid inputs (checked where they are concrete,
@@ -245,6 +271,14 @@ def simulate(
     check_protocol(protocol)
     n_sub = substeps(protocol, dt)
     chunk_samples(int(remat_steps), n_sub, 1)
+    check_scheme(scheme)
     return _simulate(
-        m, params, protocol, float(dt), int(iterations), jnp.dtype(dtype), int(remat_steps)
+        m,
+        params,
+        protocol,
+        float(dt),
+        int(iterations),
+        jnp.dtype(dtype),
+        int(remat_steps),
+        scheme,
     )

@@ -21,6 +21,7 @@ from muscle_jax.protocols import (
     isometric_reference,
     stack,
 )
+from muscle_jax.schemes import DEFAULT_SCHEME, check_scheme
 from muscle_jax.sharding import gather, sharded_vmap
 from muscle_jax.simulate import (
     DEFAULT_DT,
@@ -44,6 +45,7 @@ def sweep(
     dtype: Any = jnp.float64,
     remat_steps: int = REMAT_STEPS,
     mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ) -> Trace:
     """Simulate a batch with ``jax.vmap``: every leaf of the batched argument(s) has a leading axis.
 
@@ -51,6 +53,7 @@ def sweep(
       over: ``"protocols"`` (a stacked :class:`Protocol`, one parameter set), ``"params"`` (a
         parameter set whose leaves are arrays, one protocol) or ``"both"`` (zipped, equal batch).
       remat_steps: CE steps per rematerialised chunk (:func:`muscle_jax.simulate`).
+      scheme: the integration scheme (:func:`muscle_jax.simulate`).
       mesh: a :class:`jax.sharding.Mesh` with an axis named ``"batch"``
         (:func:`muscle_jax.batch_mesh`): the batch is padded to a multiple of that axis's device
         count, split across the devices, and the padding dropped from the result
@@ -63,24 +66,32 @@ def sweep(
         raise ProtocolError(f"over must be 'protocols', 'params' or 'both', got {over!r}")
     check_params(resolve_model(model), params)
     check_protocol(protocols)
+    check_scheme(scheme)
     axes = {"protocols": (None, 0), "params": (0, None), "both": (0, 0)}[over]
     # A Model is a NamedTuple of a name, a type and functions, all hashable, as lru_cache needs;
     # mypy cannot tell that of its Callable fields.
     key = cast(Hashable, model)
-    one = _one_contraction(key, dt, iterations, jnp.dtype(dtype), remat_steps)
+    one = _one_contraction(key, dt, iterations, jnp.dtype(dtype), remat_steps, scheme)
     if mesh is None:
         return jax.vmap(one, in_axes=axes)(params, protocols)
     return sharded_vmap(one, axes, mesh, params, protocols)
 
 
 @functools.lru_cache(maxsize=64)
-def _one_contraction(model, dt, iterations, dtype, remat_steps):
+def _one_contraction(model, dt, iterations, dtype, remat_steps, scheme):
     """``(params, protocol) -> Trace`` with these options: one function object per set of
     options, so that a sharded sweep reuses its compiled program (:func:`sharded_vmap`)."""
 
     def one(p, proto):
         return simulate(
-            model, p, proto, dt=dt, iterations=iterations, dtype=dtype, remat_steps=remat_steps
+            model,
+            p,
+            proto,
+            dt=dt,
+            iterations=iterations,
+            dtype=dtype,
+            remat_steps=remat_steps,
+            scheme=scheme,
         )
 
     return one
@@ -125,17 +136,20 @@ def isokinetic_sweep(
     iterations: int = NEWTON_ITERATIONS,
     dtype: Any = jnp.float64,
     mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ) -> IsokineticSweep:
     """Isokinetic ramps and their isometric references, simulated together in one compiled call.
 
     Every protocol is padded to the longest recording so that they stack. ``mesh``: as for
-    :func:`sweep`.
+    :func:`sweep`; ``scheme``: the integration scheme (:func:`muscle_jax.simulate`).
     """
     t_end = max(r.t_end for r in ramps)
     protocols = [isokinetic(r, l_m_mid=l_m_mid, muscle=params.muscle, t_end=t_end) for r in ramps]
     references = [isometric_reference(r, p) for r, p in zip(ramps, protocols, strict=True)]
     batch = stack(protocols + references)
-    traces = sweep(model, params, batch, dt=dt, iterations=iterations, dtype=dtype, mesh=mesh)
+    traces = sweep(
+        model, params, batch, dt=dt, iterations=iterations, dtype=dtype, mesh=mesh, scheme=scheme
+    )
     force = gather(traces.F)
     sample_dt = protocols[0].sample_dt
     n = len(ramps)

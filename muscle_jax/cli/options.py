@@ -20,6 +20,7 @@ from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import MODELS
 from muscle_jax.params import DEFAULT_SETS, load_params
 from muscle_jax.protocols import Ramp
+from muscle_jax.schemes import DEFAULT_SCHEME, SCHEMES
 from muscle_jax.sharding import (
     MIN_CONTRACTIONS_PER_DEVICE,
     available_cores,
@@ -153,6 +154,16 @@ def check_request(args: argparse.Namespace, request: budget.Budget) -> None:
     budget.check_budget(request, limits(args))
 
 
+def add_scheme(parser: argparse.ArgumentParser) -> None:
+    """``--scheme``: the integration scheme of the CE step (:data:`muscle_jax.schemes.SCHEMES`)."""
+    parser.add_argument(
+        "--scheme",
+        choices=SCHEMES,
+        default=DEFAULT_SCHEME,
+        help="integration scheme of the CE step (docs/numerics.md; default %(default)s)",
+    )
+
+
 def add_ramp_options(parser: argparse.ArgumentParser, command: str) -> None:
     """The model, parameter set, ramp and output options of ``simulate`` and ``sweep``."""
     add_model_and_params(parser, "the constants simulated")
@@ -176,6 +187,7 @@ def add_ramp_options(parser: argparse.ArgumentParser, command: str) -> None:
         metavar="S",
         help="integration step (s; must divide the 1 ms sample interval; default %(default)s)",
     )
+    add_scheme(parser)
     parser.add_argument(
         "--out",
         type=path_arg,

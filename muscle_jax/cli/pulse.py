@@ -274,7 +274,9 @@ def simulate_pulses(args: argparse.Namespace, params, params_name: str, out, nam
     check_options(args)
     protocol, settings, loop = _protocol_of(args, params.muscle)
     target = claim_out(args, out, names, command_inputs(args))
-    trace = jax.tree_util.tree_map(np.asarray, simulate(args.model, params, protocol, dt=args.dt))
+    trace = jax.tree_util.tree_map(
+        np.asarray, simulate(args.model, params, protocol, dt=args.dt, scheme=args.scheme)
+    )
     require_solved(solver_status(trace, [args.protocol]))
     if loop is not None:
         what = f"{loop.waveform} work loop, {loop.frequency_Hz:g} Hz, phase {loop.phase:g}"
@@ -341,7 +343,9 @@ def sweep_workloops(args: argparse.Namespace, params, params_name: str, out, nam
         f"sweep of {len(loops):,} work loops",
     )
     target = claim_out(args, out, names, command_inputs(args))
-    result = workloop_sweep(args.model, params, loops, dt=args.dt, mesh=mesh(args, len(loops)))
+    result = workloop_sweep(
+        args.model, params, loops, dt=args.dt, mesh=mesh(args, len(loops)), scheme=args.scheme
+    )
     require_solved(result.status)
     rows = [
         {column: v, "cycle": c.index, "work_J": c.work_J, "net_power_W": c.net_power_W}

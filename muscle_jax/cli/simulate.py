@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     the_ramp = ramp(args.velocity, args)
     check_request(args, ramps_budget([the_ramp], dt=args.dt, what="simulate"))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args))
-    result = isokinetic_sweep(args.model, params, [the_ramp], dt=args.dt)
+    result = isokinetic_sweep(args.model, params, [the_ramp], dt=args.dt, scheme=args.scheme)
     require_solved(result.status)
     trace = jax.tree_util.tree_map(lambda a: a[0], result.traces)
     (row,) = result.rows

@@ -65,7 +65,12 @@ def run(args: argparse.Namespace) -> int:
     check_request(args, ramps_budget(ramps, dt=args.dt, what=f"sweep of {len(ramps):,} ramps"))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args))
     result = isokinetic_sweep(
-        args.model, params, ramps, dt=args.dt, mesh=mesh(args, 2 * len(ramps))
+        args.model,
+        params,
+        ramps,
+        dt=args.dt,
+        mesh=mesh(args, 2 * len(ramps)),
+        scheme=args.scheme,
     )
     require_solved(result.status)
     rows = result.rows

@@ -19,6 +19,7 @@ Each step also keeps the force residual its solve ended with (``State.residual``
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
@@ -93,14 +94,38 @@ class Outputs(NamedTuple):
     history: Any
 
 
+class Dynamics(NamedTuple):
+    """A model's CE force and history written in continuous time, for the schemes other than its
+    own backward Euler ``step`` (:mod:`muscle_jax.schemes`).
+
+    Attributes:
+      force: ``(p, Q, l_ce, v_ce, history, v_ef) -> F_ce`` (N): the CE force at CE length
+        ``l_ce`` (mm), velocity ``v_ce`` (mm/s) and history state ``history``, the effect
+        weighting of MH's Eq 7 evaluated at ``v_ef`` (``l_oce``/s; ignored by H and ED).
+      rates: ``(p, Q, v_hat) -> history``: the induction rate of every history filter
+        (``d X / dt = k X + rate``, ``l_oce``/s) at active state ``Q`` and CE velocity ``v_hat``
+        (``l_oce``/s), with the structure of the history state.
+      decays: ``p -> history``: every filter's decay rate ``k`` (1/s, 0 for a running sum).
+      with_effect: ``(history, v_ef) -> history``: the history state that records ``v_ef`` as
+        the velocity of its effect weighting (MH; the identity for H and ED).
+    """
+
+    force: Callable[..., jnp.ndarray]
+    rates: Callable[..., Any]
+    decays: Callable[..., Any]
+    with_effect: Callable[..., Any]
+
+
 class Model(NamedTuple):
-    """A model: its name, its pure functions and the type of its history constants."""
+    """A model: its name, its pure functions, the type of its history constants and its
+    continuous-time :class:`Dynamics` (None: backward Euler only)."""
 
     name: str
     constants: type[Any]
     init: Callable[..., State]
     step: Callable[..., State]
     history_force: Callable[..., jnp.ndarray]
+    dynamics: Dynamics | None = None
 
 
 def force_tolerance(m: Muscle, like):
@@ -186,22 +211,32 @@ def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force, squ
     q = activation_step(m, state.q, S, dt)
     Q = active_state(m, q)
     bound = V_BOUND * m.l_oce * dt
-    tolerance = force_tolerance(m, l_m)
-    recheck = status_tolerance(m, l_m)
 
     def solve(square: bool):
-        def residual(dl):
-            return ce_force(Q, dl) - see_force(m, l_m - state.l_ce - dl, square=square)
-
-        return solve_increasing_residual(
-            residual, state.dl, -bound, bound, iterations, tolerance, recheck
+        return solve_stage(
+            m, l_m, state.l_ce, state.dl, -bound, bound, iterations, partial(ce_force, Q), square
         )
 
     if square is None:
         dl, r = lax.cond(square_see(m), lambda: solve(True), lambda: solve(False))
     else:
         dl, r = solve(bool(square))
-    return q, Q, dl, jnp.abs(r)
+    return q, Q, dl, r
+
+
+def solve_stage(m: Muscle, l_m, l_ce, x0, lo, hi, iterations, ce_force, square: bool):
+    """The CE length change ``dl`` in ``[lo, hi]`` (mm) that balances the CE and the SEE at MTC
+    length ``l_m`` from CE length ``l_ce``, ``ce_force(dl) = F_see(l_m - l_ce - dl)``, warm
+    started at ``x0``, and ``|F_ce - F_see|`` (N) its solve ended with: the scalar implicit solve
+    of every step and stage (:func:`muscle_jax.numerics.solve_increasing_residual`)."""
+
+    def residual(dl):
+        return ce_force(dl) - see_force(m, l_m - l_ce - dl, square=square)
+
+    dl, r = solve_increasing_residual(
+        residual, x0, lo, hi, iterations, force_tolerance(m, l_m), status_tolerance(m, l_m)
+    )
+    return dl, jnp.abs(r)
 
 
 def observe(model: Model, p: Params, state: State, l_m, dt) -> Outputs:

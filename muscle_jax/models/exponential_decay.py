@@ -11,13 +11,22 @@ from __future__ import annotations
 from muscle_jax.elements import length_force
 from muscle_jax.history.exponential_decay import (
     EDConstants,
+    EDHistory,
     ed_force,
+    ed_gain,
     ed_held,
     ed_history_init,
     ed_induce,
     ed_step_force,
 )
-from muscle_jax.models.base import Model, Params, State, implicit_step, initial_state
+from muscle_jax.models.base import (
+    Dynamics,
+    Model,
+    Params,
+    State,
+    implicit_step,
+    initial_state,
+)
 
 
 def ed_active_force(p: Params, Q, l_ce):
@@ -53,4 +62,26 @@ def history_force(p: Params, state: State, Q, v_hat):
     return ed_force(p.history, state.history, Q)
 
 
-EXPONENTIAL_DECAY = Model("ed", EDConstants, init, step, history_force)
+def ce_force(p: Params, Q, l_ce, v_ce, history, v_ef):
+    """``F_ce = Q F_i(l_ce) F_o + F_o dF_ed`` (N), Eq 8, from the filter state ``history``."""
+    return ed_active_force(p, Q, l_ce) + p.muscle.F_o * ed_force(p.history, history, Q)
+
+
+def rates(p: Params, Q, v_hat) -> EDHistory:
+    """Induction rate of every filter, ``Q xi_j v_hat`` (``l_oce``/s): Eq 8's recursion in
+    continuous time, ``d X_k / dt = k X_k + Q xi_j v_hat`` and ``d X_D / dt = Q xi_j v_hat``."""
+    added = Q * ed_gain(p.history, v_hat) * v_hat
+    return EDHistory(added, added, added, added)
+
+
+def decays(p: Params) -> EDHistory:
+    """The filters' decay rates ``a, b, c`` (1/s) and 0 for the running sum ``X_D``."""
+    c = p.history
+    return EDHistory(c.a, c.b, c.c, 0.0 * c.D)
+
+
+DYNAMICS = Dynamics(
+    force=ce_force, rates=rates, decays=decays, with_effect=lambda history, v_ef: history
+)
+
+EXPONENTIAL_DECAY = Model("ed", EDConstants, init, step, history_force, DYNAMICS)

@@ -14,7 +14,14 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from muscle_jax.elements import ACTIVE_FLOOR, force_velocity, length_force
-from muscle_jax.models.base import Model, Params, State, implicit_step, initial_state
+from muscle_jax.models.base import (
+    Dynamics,
+    Model,
+    Params,
+    State,
+    implicit_step,
+    initial_state,
+)
 
 
 class HillConstants(NamedTuple):
@@ -50,4 +57,16 @@ def history_force(p: Params, state: State, Q, v_hat):
     return jnp.zeros_like(state.l_ce)
 
 
-HILL = Model("h", HillConstants, init, step, history_force)
+def ce_force(p: Params, Q, l_ce, v_ce, history, v_ef):
+    """``F_ce = max(Q F_i(l_ce), ACTIVE_FLOOR) F_o F_v(v_ce / l_oce)`` (N)."""
+    return hill_active_force(p, Q, l_ce) * force_velocity(p.muscle, v_ce / p.muscle.l_oce)
+
+
+DYNAMICS = Dynamics(
+    force=ce_force,
+    rates=lambda p, Q, v_hat: (),
+    decays=lambda p: (),
+    with_effect=lambda history, v_ef: history,
+)
+
+HILL = Model("h", HillConstants, init, step, history_force, DYNAMICS)

@@ -7,16 +7,27 @@ previous step's velocity (see :mod:`muscle_jax.history.modified_hill` for why).
 
 from __future__ import annotations
 
+import jax.numpy as jnp
+
 from muscle_jax.elements import force_velocity
 from muscle_jax.history.modified_hill import (
     MHConstants,
+    MHHistory,
+    gamma,
     mh_force,
     mh_held,
     mh_history_init,
     mh_induce,
     mh_step_force,
 )
-from muscle_jax.models.base import Model, Params, State, implicit_step, initial_state
+from muscle_jax.models.base import (
+    Dynamics,
+    Model,
+    Params,
+    State,
+    implicit_step,
+    initial_state,
+)
 from muscle_jax.models.hill import hill_active_force
 
 
@@ -55,4 +66,45 @@ def history_force(p: Params, state: State, Q, v_hat):
     return mh_force(p.history, state.history, Q, state.l_ce / m.l_oce, m.v_tau)
 
 
-MODIFIED_HILL = Model("mh", MHConstants, init, step, history_force)
+def ce_force(p: Params, Q, l_ce, v_ce, history: MHHistory, v_ef):
+    """``F_ce = Q F_i F_v F_o + F_o dFh`` (N), Eq 5 on the accumulators ``history`` with the
+    effect weighting (Eq 7) at ``v_ef`` (``l_oce``/s)."""
+    m = p.muscle
+    hill = hill_active_force(p, Q, l_ce) * force_velocity(m, v_ce / m.l_oce)
+    dFh = mh_force(p.history, history._replace(v_ef=v_ef), Q, l_ce / m.l_oce, m.v_tau)
+    return hill + m.F_o * dFh
+
+
+def rates(p: Params, Q, v_hat) -> MHHistory:
+    """Eq 5a in continuous time: the process ``j`` of the velocity ``v_hat`` (``l_oce``/s) takes
+    up ``I_j = Q gamma_j_in(v_hat) v_hat``, ``d R_j / dt = T_j R_j + (1 - p_j) I_j`` and
+    ``d P_j / dt = p_j I_j`` (``l_oce``/s); ``v_ef`` does not evolve."""
+    c, v_tau = p.history, p.muscle.v_tau
+    eccentric = v_hat > v_tau
+    induced = Q * gamma(jnp.where(eccentric, c.g_ec_in, c.g_co_in), v_hat) * v_hat
+    ec = jnp.where(eccentric, induced, 0.0)
+    co = jnp.where(eccentric, 0.0, induced)
+    return MHHistory(
+        R_ec=(1.0 - c.p_ec) * ec,
+        R_co=(1.0 - c.p_co) * co,
+        P_ec=c.p_ec * ec,
+        P_co=c.p_co * co,
+        v_ef=0.0 * v_hat,
+    )
+
+
+def decays(p: Params) -> MHHistory:
+    """Decay rates ``T_ec, T_co`` (1/s) of the transient accumulators, 0 for the rest."""
+    c = p.history
+    zero = 0.0 * c.T_ec
+    return MHHistory(R_ec=c.T_ec, R_co=c.T_co, P_ec=zero, P_co=zero, v_ef=zero)
+
+
+DYNAMICS = Dynamics(
+    force=ce_force,
+    rates=rates,
+    decays=decays,
+    with_effect=lambda history, v_ef: history._replace(v_ef=v_ef),
+)
+
+MODIFIED_HILL = Model("mh", MHConstants, init, step, history_force, DYNAMICS)
