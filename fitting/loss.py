@@ -30,6 +30,7 @@ from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Model, Params
 from muscle_jax.protocols import Protocol
+from muscle_jax.schemes import DEFAULT_SCHEME
 from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.sweep import sweep
@@ -218,16 +219,18 @@ def predict(
     dt=DEFAULT_DT,
     mesh: Mesh | None = None,
     with_status: bool = False,
+    scheme: str = DEFAULT_SCHEME,
 ):
     """Simulated total force of every trial of a batch, N, ``(trials, samples)``; with
     ``with_status``, the force and its :class:`SolveRecord`
     (``muscle_jax.solver_status(record, labels)`` names the first trial whose solve failed).
 
     ``mesh``: a :class:`jax.sharding.Mesh` with a ``"batch"`` axis; the trials are split across
-    its devices (:func:`muscle_jax.sweep`).
+    its devices (:func:`muscle_jax.sweep`). ``scheme``: the integration scheme
+    (:func:`muscle_jax.simulate`).
     """
     p = batch_params(params, batch, values)
-    trace = sweep(model, p, batch.protocols, over="both", dt=dt, mesh=mesh)
+    trace = sweep(model, p, batch.protocols, over="both", dt=dt, mesh=mesh, scheme=scheme)
     if not with_status:
         return trace.F
     real = batch.mask > 0
@@ -239,9 +242,18 @@ def predict(
     return trace.F, record
 
 
-def residuals(model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None):
+def residuals(
+    model,
+    params,
+    batches,
+    values,
+    *,
+    dt=DEFAULT_DT,
+    mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
+):
     """All weighted residuals ``sqrt(w) (F_sim - F_meas) / s`` as one vector (0 on padding)."""
-    forces = [predict(model, params, b, values, dt=dt, mesh=mesh) for b in batches]
+    forces = [predict(model, params, b, values, dt=dt, mesh=mesh, scheme=scheme) for b in batches]
     return residuals_of(batches, forces)
 
 
@@ -254,18 +266,34 @@ def residuals_of(batches, forces):
     return jnp.concatenate(parts)
 
 
-def weighted_loss(model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None):
+def weighted_loss(
+    model,
+    params,
+    batches,
+    values,
+    *,
+    dt=DEFAULT_DT,
+    mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
+):
     """The weighted mean squared error over all batches (N², or normalised)."""
-    r = residuals(model, params, batches, values, dt=dt, mesh=mesh)
+    r = residuals(model, params, batches, values, dt=dt, mesh=mesh, scheme=scheme)
     total_weight = sum(jnp.sum(b.weights) for b in batches)
     return jnp.sum(r**2) / total_weight
 
 
 def force_errors(
-    model, params, batches, values, *, dt=DEFAULT_DT, mesh: Mesh | None = None
+    model,
+    params,
+    batches,
+    values,
+    *,
+    dt=DEFAULT_DT,
+    mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ) -> dict[str, np.ndarray]:
     """Simulated minus measured force of each trial over its real samples, N."""
-    forces = [predict(model, params, b, values, dt=dt, mesh=mesh) for b in batches]
+    forces = [predict(model, params, b, values, dt=dt, mesh=mesh, scheme=scheme) for b in batches]
     return errors_of(batches, forces)
 
 
