@@ -53,6 +53,7 @@ from muscle_jax.datasets import (
 )
 from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_to_values
+from muscle_jax.schemes import DEFAULT_SCHEME
 from muscle_jax.sharding import MIN_CONTRACTIONS_PER_DEVICE, split_mesh
 from muscle_jax.simulate import DEFAULT_DT
 
@@ -152,10 +153,55 @@ def ce_steps(protocol: mj.Protocol) -> int:
 # --- muscle_jax --------------------------------------------------------------------------------
 
 
-def _forward_force(model: str, mesh, params: mj.Params, protocols: mj.Protocol):
+def _forward_force(
+    model: str,
+    mesh,
+    params: mj.Params,
+    protocols: mj.Protocol,
+    scheme: str = DEFAULT_SCHEME,
+    dt: float = DEFAULT_DT,
+):
     """MTC force (N) of a batch of protocols, ``(contractions, samples)``, split across
-    ``mesh``'s devices (None: one device)."""
-    return mj.sweep(model, params, protocols, mesh=mesh).F
+    ``mesh``'s devices (None: one device), with ``scheme`` (default: the default scheme) at
+    ``dt``."""
+    return mj.sweep(model, params, protocols, mesh=mesh, scheme=scheme, dt=dt).F
+
+
+def bench_schemes(accuracy: dict, budget_s: float, mesh) -> dict:
+    """Forward seconds at batch :data:`COMPARE_BATCH` (the isokinetic batch of
+    :func:`bench_forward`) of backward Euler at its default dt and of every scheme at the step
+    with which it reaches the documented accuracy on the paper's ramps (``accuracy``:
+    :func:`work_precision.at_accuracy`), in the same run; per model and scheme, the dt, both
+    times and the speed-up (None where the scheme reaches the accuracy at no step measured)."""
+    protocols = mj.stack(isokinetic_protocols(COMPARE_BATCH))
+    chosen = split_mesh(COMPARE_BATCH) if mesh is not None else None
+    base_scheme, base_dt = work_precision.BASELINE
+    out: dict[str, dict] = {}
+    for model in MODELS:
+        params = mj.load_params(None, model=model)
+
+        def timed(scheme: str, dt: float, model=model, params=params) -> float:
+            run = partial(_forward_force, model, chosen, scheme=scheme, dt=dt)
+            compiled, _ = compile_aot(run, params, protocols)
+            seconds = repeat(partial(compiled, params, protocols), budget_s)["min_s"]
+            log(f"forward {model} batch {COMPARE_BATCH}, {scheme} at dt {dt:g} s: {seconds:.4g} s")
+            return seconds
+
+        base = timed(base_scheme, base_dt)
+        out[model] = {}
+        for scheme, at in accuracy[model].items():
+            if at is None:
+                out[model][scheme] = None
+                continue
+            seconds = base if (scheme, at["dt_s"]) == (base_scheme, base_dt) else None
+            seconds = timed(scheme, at["dt_s"]) if seconds is None else seconds
+            out[model][scheme] = {
+                "dt_s": at["dt_s"],
+                "seconds": seconds,
+                "backward_euler_seconds": base,
+                "speedup": base / seconds,
+            }
+    return out
 
 
 def bench_forward(budget_s: float, mesh) -> dict:
@@ -840,6 +886,7 @@ def run(quick: bool) -> dict:
             "after compilation, jax.block_until_ready, minimum and median of repeats (at least "
             f"3, until {budget} s per figure); ratios from the minimum times"
         ),
+        "default_scheme": DEFAULT_SCHEME,
         "skipped": [],
         "notes": [],
     }
@@ -896,6 +943,18 @@ def run(quick: bool) -> dict:
     study = work_precision.study(quick)
     results["work_precision"] = work_precision.summary(study)
     results["work_precision_run"] = {k: v for k, v in study.items() if k != "cases"}
+    accuracy = study["at_documented_accuracy"]
+    results["steps_ratio_vs_backward_euler"] = {
+        model: {s: a and a["steps_ratio_vs_backward_euler"] for s, a in schemes.items()}
+        for model, schemes in accuracy.items()
+    }
+    log("schemes at the documented accuracy")
+    schemes = bench_schemes(accuracy, budget, mesh)
+    results["forward_speedup_vs_backward_euler_1024"] = {
+        model: {s: a and a["speedup"] for s, a in by_scheme.items()}
+        for model, by_scheme in schemes.items()
+    }
+    results["schemes_forward_1024"] = schemes
     results["runtime_s"] = time.perf_counter() - t0
     return results
 

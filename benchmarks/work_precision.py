@@ -3,8 +3,8 @@
 For H, MH and ED on three protocol sets (the paper's ramps of Figs 2-5 with their isometric
 references; a 4 Hz, 1 mm work loop of 2 cycles, phase 0.5; one cat soleus stretch of Herzog &
 Leonard 2002, imported from ``../shared/data/external/herzog_leonard_2002/`` with
-``data/herzog_leonard_2002/figure7b.json``), each scheme of :data:`SCHEMES` is run at every step
-of :data:`STEPS`. The error of a run is the largest ``|F - F_ref|`` over every output sample of
+``data/herzog_leonard_2002/figure7b.json``), each scheme of :data:`SCHEMES` is run at each of
+its own :data:`STEPS`. The error of a run is the largest ``|F - F_ref|`` over every output sample of
 every contraction of the set (N and % ``F_o``), ``F_ref`` being the same scheme at
 :data:`REFERENCE_DT`; its change from a run at twice that step (``reference_change_pct_Fo``)
 estimates the reference's own error. The cost is the CE steps per contraction and the wall time
@@ -29,6 +29,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -56,16 +57,25 @@ FIGURES = ("fig2", "fig3", "fig4", "fig5a", "fig5b")
 PAPER_CASE = "paper ramps"
 WORK_LOOP = WorkLoop(frequency_Hz=4.0, amplitude_mm=1.0, cycles=2, phase=0.5)
 MODELS = ("h", "mh", "ed")
-#: A scheme: ``(model, params, protocols, dt) -> Trace`` for a stacked batch of protocols. A
-#: second integrator is one more entry.
+#: A scheme: ``(model, params, protocols, dt) -> Trace`` for a stacked batch of protocols, one
+#: per name of :data:`muscle_jax.schemes.SCHEMES`.
 SCHEMES: dict[str, Callable[..., mj.Trace]] = {
-    "backward_euler": lambda model, params, protocols, dt: mj.sweep(
-        model, params, protocols, dt=dt
-    ),
+    name: partial(
+        lambda scheme, model, params, protocols, dt: mj.sweep(
+            model, params, protocols, dt=dt, scheme=scheme
+        ),
+        name,
+    )
+    for name in ("backward_euler", "sdirk2")
 }
-#: CE steps (s) of the diagram, each dividing every protocol's sample interval.
-STEPS = (1e-3, 2.5e-4, 1e-4, 5e-5, 2.5e-5)
-QUICK_STEPS = (1e-3, 1e-4)
+#: CE steps (s) of the diagram per scheme, each dividing every protocol's sample interval.
+STEPS = {
+    "backward_euler": (1e-3, 2.5e-4, 1e-4, 5e-5, 2.5e-5),
+    "sdirk2": (1e-3, 5e-4, 2.5e-4, 1.25e-4),
+}
+QUICK_STEPS = {"backward_euler": (1e-3, 1e-4), "sdirk2": (1e-3, 5e-4, 2.5e-4)}
+#: The step (s) every scheme is compared with: backward Euler at the default dt.
+BASELINE = ("backward_euler", 1e-4)
 #: The reference's step (s), checked against a run at twice this step.
 REFERENCE_DT = 1.25e-6
 QUICK_REFERENCE_DT = 1e-5
@@ -286,7 +296,13 @@ def study(quick: bool = False) -> dict[str, Any]:
             "models": {
                 model: {
                     scheme: measure(
-                        case, model, scheme, steps, reference_dt, repeats, i == 0 and not quick
+                        case,
+                        model,
+                        scheme,
+                        steps[scheme],
+                        reference_dt,
+                        repeats,
+                        i == 0 and not quick,
                     )
                     for scheme in SCHEMES
                 }
@@ -301,6 +317,7 @@ def study(quick: bool = False) -> dict[str, Any]:
         "jax": jax.__version__,
         "device": str(jax.devices()[0]),
     }
+    out["at_documented_accuracy"] = at_accuracy(out)
     out["runtime_s"] = time.perf_counter() - t0
     return out
 
@@ -332,6 +349,32 @@ def summary(results: dict[str, Any]) -> dict[str, dict[str, dict[str, Any]]]:
                 "dt_s": [r["dt_s"] for r in line["rows"]],
                 **per_case[PAPER_CASE],
                 "cases": per_case,
+            }
+    return out
+
+
+def at_accuracy(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per model and scheme, on the paper's ramps: the coarsest step whose largest force error is
+    at most :data:`DOCUMENTED_ACCURACY_PCT_FO` (``dt_s``, ``ce_steps``, ``max_error_pct_Fo``;
+    None where no step of the run reaches it), and ``steps_ratio_vs_backward_euler``, the CE
+    steps of :data:`BASELINE` over that step's."""
+    out: dict[str, dict[str, Any]] = {}
+    for model in MODELS:
+        lines = results["cases"][PAPER_CASE]["models"][model]
+        base_scheme, base_dt = BASELINE
+        base = next(r for r in lines[base_scheme]["rows"] if r["dt_s"] == base_dt)
+        out[model] = {}
+        for scheme, line in lines.items():
+            good = [r for r in line["rows"] if r["max_error_pct_Fo"] <= DOCUMENTED_ACCURACY_PCT_FO]
+            if not good:
+                out[model][scheme] = None
+                continue
+            r = max(good, key=lambda r: r["dt_s"])
+            out[model][scheme] = {
+                "dt_s": r["dt_s"],
+                "ce_steps": r["ce_steps"],
+                "max_error_pct_Fo": r["max_error_pct_Fo"],
+                "steps_ratio_vs_backward_euler": base["ce_steps"] / r["ce_steps"],
             }
     return out
 
@@ -394,8 +437,10 @@ def figure(results: dict[str, Any], path: Path = FIGURE) -> None:
     cases = results["cases"]
     batch = results["timing_batch"]
     fig, axes = plt.subplots(len(cases), 2, figsize=(10, 3.2 * len(cases)), squeeze=False)
-    markers = "osD^vP*X"
+    every_dt = sorted({dt for steps in STEPS.values() for dt in steps})
+    markers = {dt: "osD^vP*X"[i % 8] for i, dt in enumerate(every_dt)}
     colours = {"h": "tab:blue", "mh": "tab:orange", "ed": "tab:green"}
+    styles = {"backward_euler": "-", "sdirk2": "--"}
     for row, (name, case) in zip(axes, cases.items(), strict=True):
         for model, schemes in case["models"].items():
             for scheme, s in schemes.items():
@@ -403,20 +448,28 @@ def figure(results: dict[str, Any], path: Path = FIGURE) -> None:
                 error = [r["max_error_pct_Fo"] for r in rows]
                 costs = ([r[f"seconds_batch_{batch}"] for r in rows], [r["ce_steps"] for r in rows])
                 for ax, cost in zip(row, costs, strict=True):
-                    ax.plot(cost, error, "-", color=colours[model], label=f"{model}, {scheme}")
-                    for k, (c, e) in enumerate(zip(cost, error, strict=True)):
-                        ax.plot(c, e, markers[k % len(markers)], color=colours[model])
+                    ax.plot(
+                        cost,
+                        error,
+                        styles[scheme],
+                        color=colours[model],
+                        label=f"{model}, {scheme}",
+                    )
+                    for r, c, e in zip(rows, cost, error, strict=True):
+                        ax.plot(c, e, markers.get(r["dt_s"], "x"), color=colours[model])
         xlabels = (f"wall time, batch {batch} (s)", "CE steps per contraction")
         for ax, xlabel in zip(row, xlabels, strict=True):
-            ax.axhline(results["documented_accuracy_pct_Fo"], color="grey", ls="--", lw=1)
+            ax.axhline(results["documented_accuracy_pct_Fo"], color="grey", ls=":", lw=1)
             ax.set(xscale="log", yscale="log", xlabel=xlabel, ylabel="max |F - F_ref| (% F_o)")
             ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_title(name, fontsize=10)
         row[0].legend(fontsize=8)
-    first = next(iter(cases.values()))
-    rows = next(iter(next(iter(first["models"].values())).values()))["rows"]
-    steps = ", ".join(f"{markers[k % len(markers)]} {r['dt_s']:g} s" for k, r in enumerate(rows))
-    fig.suptitle(f"markers: dt = {steps}; dashed: the documented 0.15 % F_o", fontsize=9)
+    steps = ", ".join(f"{marker} {dt:g} s" for dt, marker in markers.items())
+    fig.suptitle(
+        f"markers: dt = {steps}; solid: backward Euler, dashed: SDIRK2; "
+        "grey: the documented 0.15 % F_o",
+        fontsize=9,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
