@@ -858,6 +858,26 @@ def tables(r: dict) -> str:
     ]
     header = ("model", "scheme", "dt (s)", "CE steps", f"s, batch {batch}", "max error (% F_o)")
     lines += _table(header, rows)
+    lines += [
+        f"At the documented accuracy (default scheme: {r['default_scheme']}): CE steps of "
+        "backward Euler at 0.1 ms over each scheme's, and forward speed-up over it at batch "
+        f"{COMPARE_BATCH}",
+        "",
+    ]
+    rows = [
+        _row(model, scheme, "-", "-", "-")
+        if at is None
+        else _row(
+            model,
+            scheme,
+            f"{at['dt_s']:g}",
+            f"{r['steps_ratio_vs_backward_euler'][model][scheme]:.3g}",
+            f"{at['speedup']:.3g}",
+        )
+        for model, schemes in r["schemes_forward_1024"].items()
+        for scheme, at in schemes.items()
+    ]
+    lines += _table(("model", "scheme", "dt (s)", "steps ratio", "forward speed-up"), rows)
     if r["skipped"]:
         lines += ["Skipped: " + "; ".join(r["skipped"]), ""]
     if r["notes"]:
