@@ -1,0 +1,171 @@
+"""The SDIRK2 scheme (muscle_jax/schemes.py) beside backward Euler: its order, an independent
+reference, its exact filters, its implicit gradient, its solver status and ``--scheme``."""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+import muscle_jax as mj
+import muscle_jax.cli.simulate as cli_simulate
+from muscle_jax.cli import main
+from muscle_jax.errors import MuscleJaxError
+from muscle_jax.models.base import CLIPPED, SOLVED
+from muscle_jax.params import params_to_values
+from muscle_jax.schemes import GAMMA, _advance, exact_weight
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "baseline_scipy.py"
+_SPEC = importlib.util.spec_from_file_location("baseline_scipy", _PATH)
+baseline_scipy = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(baseline_scipy)
+
+#: Steps (s) of the order study, each half the one before, and the fine reference's.
+STEPS = (1e-3, 5e-4, 2.5e-4)
+FINE_DT = 1e-3 / 64
+
+
+def _onset() -> mj.Protocol:
+    """60 ms at 1 kHz, isometric at the start length of the paper's Fig. 2 ramps, stimulated from
+    t = 0: the force rises with the CE shortening throughout, so no step crosses the kink of
+    the force-velocity curve at rest, and there is no edge after the start."""
+    muscle = mj.load_params(None, model="h").muscle
+    ramp = next(iter(mj.paper_ramps("fig2").values()))
+    l_0 = float(mj.isokinetic(ramp, muscle=muscle).l_m[0])
+    t = np.arange(61) * 1e-3
+    return mj.Protocol(t, np.full_like(t, l_0), np.ones_like(t), 1e-3)
+
+
+@pytest.fixture(scope="module")
+def onset():
+    return _onset()
+
+
+def _force(model, protocol, dt, scheme="sdirk2", params=None):
+    p = mj.load_params(None, model=model) if params is None else params
+    return np.asarray(mj.simulate(model, p, protocol, dt=dt, scheme=scheme).F)
+
+
+def _ratios(errors):
+    return [a / b for a, b in itertools.pairwise(errors)]
+
+
+def test_sdirk2_is_second_order_against_its_fine_reference(onset):
+    """ED (its CE velocity follows Q's rise): the largest force error falls about 4 times per
+    halving of dt; backward Euler's about 2 times."""
+    fine = _force("ed", onset, FINE_DT)
+    errors = [np.max(np.abs(_force("ed", onset, dt) - fine)) for dt in STEPS]
+    assert all(3.0 < r < 5.0 for r in _ratios(errors)), _ratios(errors)
+    be_fine = _force("ed", onset, FINE_DT / 4, "backward_euler")
+    be = [np.max(np.abs(_force("ed", onset, dt, "backward_euler") - be_fine)) for dt in STEPS]
+    assert all(1.7 < r < 2.5 for r in _ratios(be)), _ratios(be)
+    assert errors[-1] < be[-1] / 5
+
+
+def test_sdirk2_converges_on_an_independent_reference(onset):
+    """H against the SciPy baseline (the model rewritten in NumPy, LSODA at rtol 1e-6): at
+    0.25 ms SDIRK2 is far closer than backward Euler at 0.1 ms."""
+    p = mj.load_params(None, model="h")
+    c = baseline_scipy.Constants(params_to_values(p))
+    reference = baseline_scipy.simulate("h", c, onset.time, onset.l_m, onset.stimulation)
+    sdirk = np.max(np.abs(_force("h", onset, 2.5e-4) - reference)) / p.muscle.F_o
+    euler = np.max(np.abs(_force("h", onset, 1e-4, "backward_euler") - reference)) / p.muscle.F_o
+    assert sdirk < 1e-4 < euler / 5
+
+
+def test_filters_are_exact_for_the_stages_piecewise_constant_rates():
+    """F2: ``exp(k h) X + exp(k g h) w(k, (1-g) h) r_1 + w(k, g h) r_2`` is the convolution of
+    ``d X / dt = k X + r(t)`` with ``r = r_1`` on the first ``(1 - g) h``, ``r_2`` after."""
+    h, x0, r1, r2 = 2e-3, 0.3, -1.7, 2.9
+    for k in (-2.0, -345.0, -4e4, 0.0):
+        got = float(_advance(k, x0, [(r1, (1 - GAMMA) * h, GAMMA * h), (r2, GAMMA * h, 0.0)]))
+        split = (1 - GAMMA) * h
+        conv = sum(
+            r * quad(lambda s, k=k: math.exp(k * (h - s)), a, b)[0]
+            for r, a, b in ((r1, 0.0, split), (r2, split, h))
+        )
+        assert got == pytest.approx(math.exp(k * h) * x0 + conv, rel=1e-10, abs=1e-15)
+        weight = quad(lambda s, k=k: math.exp(k * s), 0, h)[0]
+        assert float(exact_weight(k, h)) == pytest.approx(weight, rel=1e-10)
+
+
+def test_gradient_matches_central_differences(onset):
+    """The implicit gradient through both stages, against central differences."""
+    base = mj.load_params(None, model="ed")
+    protocol = mj.Protocol(onset.time[:21], onset.l_m[:21], onset.stimulation[:21], 1e-3)
+
+    def loss(tau_rise, xi_ec):
+        p = base._replace(
+            muscle=base.muscle._replace(tau_rise=tau_rise),
+            history=base.history._replace(xi_ec=xi_ec),
+        )
+        return jnp.sum(mj.simulate("ed", p, protocol, dt=5e-4, scheme="sdirk2").F)
+
+    x = (base.muscle.tau_rise, base.history.xi_ec)
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    _, grad = value_and_grad(*x)
+    for i, g in enumerate(grad):
+        step = 1e-6 * abs(x[i])
+        up = [*x]
+        down = [*x]
+        up[i] += step
+        down[i] -= step
+        fd = (value_and_grad(*up)[0] - value_and_grad(*down)[0]) / (2 * step)
+        assert float(g) == pytest.approx(float(fd), rel=1e-5)
+
+
+def test_a_clipped_stage_is_flagged_and_its_gradient_is_finite():
+    """A rigid tendon stretched at 5000 mm/s for 1 ms in a passive muscle: no force balance within
+    the velocity bound; the step is clipped, the forces and gradient stay finite."""
+    base = mj.load_params(None, model="h")
+    t = np.arange(6) * 1e-3
+    l_0 = float(_onset().l_m[0])
+    l_m = l_0 + np.array([0.0, 0.0, 5.0, 5.0, 5.0, 5.0])
+    protocol = mj.Protocol(t, l_m, np.zeros_like(t), 1e-3)
+
+    def trace(see_s):
+        p = base._replace(muscle=base.muscle._replace(see_s=see_s))
+        return mj.simulate("h", p, protocol, dt=5e-4, scheme="sdirk2")
+
+    run = jax.jit(trace)
+    status = np.asarray(run(1e10).status)
+    assert status[1] == SOLVED and status[2] == CLIPPED
+    grad = jax.jit(jax.grad(lambda s: jnp.sum(trace(s).F)))(1e10)
+    assert np.isfinite(float(grad))
+    assert np.all(np.isfinite(np.asarray(run(1e10).F)))
+
+
+def test_an_unsolved_stage_marks_the_step(onset):
+    """One Newton iteration per stage leaves the onset's steps unsolved: the status says so."""
+    p = mj.load_params(None, model="ed")
+    trace = mj.simulate("ed", p, onset, dt=1e-3, scheme="sdirk2", iterations=1)
+    assert not mj.solver_status(trace).converged
+
+
+def test_an_unknown_scheme_is_refused_in_one_line(onset):
+    p = mj.load_params(None, model="h")
+    with pytest.raises(mj.ProtocolError, match=r"^unknown scheme 'rk4'; choose one of \[.*\]$"):
+        mj.simulate("h", p, onset, scheme="rk4")
+
+
+def test_scheme_reaches_the_simulation_through_the_cli(monkeypatch, capsys, tmp_path):
+    reached = []
+
+    def stop(*args, **kwargs):
+        reached.append(kwargs["scheme"])
+        raise MuscleJaxError("stopped before simulating")
+
+    monkeypatch.setattr(cli_simulate, "isokinetic_sweep", stop)
+    argv = ["simulate", "--model", "h", "--out", str(tmp_path / "o")]
+    assert main([*argv, "--scheme", "sdirk2"]) == 2
+    assert main(argv) == 2
+    assert reached == ["sdirk2", "backward_euler"]
+    assert main([*argv, "--scheme", "rk4"]) == 2
+    assert "invalid choice: 'rk4'" in capsys.readouterr().err
