@@ -466,7 +466,7 @@ def figure(results: dict[str, Any], path: Path = FIGURE) -> None:
         row[0].legend(fontsize=8)
     steps = ", ".join(f"{marker} {dt:g} s" for dt, marker in markers.items())
     fig.suptitle(
-        f"markers: dt = {steps}; solid: backward Euler, dashed: SDIRK2; "
+        f"markers: dt = {steps}\nsolid: backward Euler, dashed: SDIRK2; "
         "grey: the documented 0.15 % F_o",
         fontsize=9,
     )
