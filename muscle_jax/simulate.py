@@ -51,7 +51,8 @@ class Trace(NamedTuple):
 
     Attributes:
       time: s.  l_m: MTC length, mm.  stimulation: gate in [0, 1].  Q: active state.
-      l_ce: CE length, mm.  v_ce: CE velocity, mm/s (mean over the last step).
+      l_ce: CE length, mm.  v_ce: CE velocity, mm/s (backward Euler: the mean over the last
+        step; SDIRK2: at the sample time).
       F_see: SEE force, N.  F_pee: PEE force, N.  F: total MTC force ``F_see + F_pee``, N.
       F_history: history force, N (``F_o dFh`` for MH, ``F_o dF_ed`` for ED, zero for H).
       history: the model's history state (MH: ``R_ec, R_co``; ED: ``X_a, X_b, X_c, X_D``; in
@@ -243,8 +244,8 @@ def simulate(
 ) -> Trace:
     """Simulate one contraction of ``model`` with ``params`` driven by ``protocol``.
 
-    Pure and compiled once per (model, protocol length, ``dt``, dtype): new parameter or protocol
-    values reuse the compiled function. Works under ``jax.vmap`` and ``jax.grad``.
+    Pure and compiled once per (model, protocol length, ``dt``, dtype, scheme): new parameter or
+    protocol values reuse the compiled function. Works under ``jax.vmap`` and ``jax.grad``.
 
     Args:
       model: ``"h"``, ``"mh"``, ``"ed"`` or a :class:`~muscle_jax.models.Model`.
