@@ -86,6 +86,18 @@ def _advance(decays, history, pieces):
     return jax.tree_util.tree_map(one, decays, history, *(r for r, _, _ in pieces))
 
 
+def _held(decays, history, pieces, tau):
+    """:func:`_advance` of ``pieces`` followed by a last piece of ``tau`` seconds at zero rate:
+    what of F1 or F2 does not depend on the stage's unknown (computed once per stage)."""
+    zero = jax.tree_util.tree_map(jnp.zeros_like, history)
+    return _advance(decays, history, [*pieces, (zero, tau, 0.0)])
+
+
+def _with(held, weight, rate):
+    """``held + weight rate`` per filter: F1 or F2 at the stage's own rate."""
+    return jax.tree_util.tree_map(lambda a, w, r: a + w * r, held, weight, rate)
+
+
 def sdirk2_step(
     dynamics: Dynamics,
     p: Params,
@@ -109,6 +121,8 @@ def sdirk2_step(
     l_m1 = l_start + g * (l_end - l_start)
     v_bound = V_BOUND * m.l_oce
     decays = dynamics.decays(p)
+    # Both stages end with a piece of g h: one weight per filter, outside the Newton iterations.
+    weight = jax.tree_util.tree_map(lambda k: exact_weight(k, h1), decays)
     per_l_oce = 1.0 / m.l_oce
     v_n = state.dl / dt
     v_ef1 = v_n * per_l_oce
@@ -120,11 +134,11 @@ def sdirk2_step(
         # Stage 1 (S1, F1): a backward Euler step of g h.
         lo1, hi1 = -v_bound * h1, v_bound * h1
 
+        held1 = _held(decays, state.history, [], h1)
+
         def force1(u):
             v = u / h1
-            history = _advance(
-                decays, state.history, [(dynamics.rates(p, Q1, v * per_l_oce), h1, 0.0)]
-            )
+            history = _with(held1, weight, dynamics.rates(p, Q1, v * per_l_oce))
             return dynamics.force(p, Q1, state.l_ce + u, v, history, v_ef1)
 
         u1, r1 = solve_stage(m, l_m1, state.l_ce, v_n * h1, lo1, hi1, iterations, force1, square)
@@ -136,9 +150,10 @@ def sdirk2_step(
         start = h2 * v1
         lo2, hi2 = start - v_bound * h1, start + v_bound * h1
 
+        held2 = _held(decays, state.history, [(rate1, h2, h1)], h1)
+
         def history2(v):
-            rate2 = dynamics.rates(p, Q2, v * per_l_oce)
-            return _advance(decays, state.history, [(rate1, h2, h1), (rate2, h1, 0.0)])
+            return _with(held2, weight, dynamics.rates(p, Q2, v * per_l_oce))
 
         def force2(u):
             v = (u - start) / h1
