@@ -46,30 +46,45 @@ def _loss(model, default_params):
     return loss, jnp.asarray(tr.to_z(start))
 
 
+@pytest.fixture(scope="module")
+def compiled(default_params):
+    """Per model, built once for the module: the loss, its start, and its value and gradient in
+    reverse and in forward mode, each jitted, so that a second test of the same model reuses
+    what the first compiled."""
+    made = {}
+
+    def get(model):
+        if model not in made:
+            loss, z = _loss(model, default_params)
+            reverse = jax.jit(value_and_grad(loss, "reverse"))
+            made[model] = loss, z, reverse, jax.jit(value_and_grad(loss, "forward"))
+        return made[model]
+
+    return get
+
+
 @pytest.mark.parametrize("model", sorted(CASES))
-def test_forward_and_reverse_mode_agree_with_each_other_and_finite_differences(
-    model, default_params
-):
-    loss, z = _loss(model, default_params)
+def test_forward_and_reverse_mode_agree_with_each_other_and_finite_differences(model, compiled):
+    _, z, reverse, forward = compiled(model)
     n = z.shape[0]
-    f_rev, g_rev = jax.jit(value_and_grad(loss, "reverse"))(z)
-    f_fwd, g_fwd = jax.jit(value_and_grad(loss, "forward"))(z)
+    f_rev, g_rev = reverse(z)
+    f_fwd, g_fwd = forward(z)
     assert float(f_fwd) == pytest.approx(float(f_rev), rel=1e-14)
     np.testing.assert_allclose(np.asarray(g_fwd), np.asarray(g_rev), rtol=1e-9, atol=0)
-    value = jax.jit(loss)
     for i in range(n):
         h = 1e-5
         e = jnp.zeros_like(z).at[i].set(h)
-        fd = (float(value(z + e)) - float(value(z - e))) / (2 * h)
+        # The loss values of the reverse-mode function: its forward pass is the loss itself.
+        fd = (float(reverse(z + e)[0]) - float(reverse(z - e)[0])) / (2 * h)
         assert float(g_fwd[i]) == pytest.approx(fd, rel=1e-4), CASES[model][i]
 
 
-def test_forward_mode_maps_over_starts(default_params):
-    loss, z = _loss("mh", default_params)
+def test_forward_mode_maps_over_starts(compiled):
+    loss, z, reverse, _ = compiled("mh")
     Z = jnp.stack([z, z + 0.1])
     f, g = jax.vmap(value_and_grad(loss, "forward"))(Z)
     for k in range(2):
-        f_k, g_k = jax.value_and_grad(loss)(Z[k])
+        f_k, g_k = reverse(Z[k])
         assert float(f[k]) == pytest.approx(float(f_k), rel=1e-14)
         np.testing.assert_allclose(np.asarray(g[k]), np.asarray(g_k), rtol=1e-9)
 
