@@ -13,12 +13,17 @@ from muscle_jax.elements import optimum_mtc_length
 from muscle_jax.params import with_values
 
 RAMPS = (mj.Ramp(-27.0), mj.Ramp(8.0), mj.Ramp(-35.0, after=0.6), mj.Ramp(8.0, after=0.6))
+#: CE step (s) of the recovery tests, one per 1 ms sample: their data are simulated at the step
+#: they are fitted at, so the model is exact at any step and the recovery is the fit's, not the
+#: step's.
+COARSE_DT = 1e-3
 
 
-def synthetic(model, params, ramps=RAMPS, noise=0.0, seed=0):
-    """A dataset simulated from known constants (lengths of the ramps' own recordings)."""
+def synthetic(model, params, ramps=RAMPS, noise=0.0, seed=0, dt=mj.DEFAULT_DT):
+    """A dataset simulated from known constants at CE step ``dt`` (s), with seeded Gaussian
+    noise of SD ``noise`` (N) (lengths of the ramps' own recordings)."""
     t_end = max(r.t_end for r in ramps)
-    res = mj.isokinetic_sweep(model, params, list(ramps))
+    res = mj.isokinetic_sweep(model, params, list(ramps), dt=dt)
     rng = np.random.default_rng(seed)
     trials = []
     for i, r in enumerate(ramps):
@@ -40,9 +45,9 @@ def _off(params, names, factor=1.3):
 )
 def test_parameter_recovery_from_noise_free_traces(model, free, default_params):
     true = default_params[model]
-    data = synthetic(model, true)
+    data = synthetic(model, true, dt=COARSE_DT)
     start = _off(true, free)
-    result = fit(model, start, make_batches(data, start), free, steps=100)
+    result = fit(model, start, make_batches(data, start), free, steps=100, dt=COARSE_DT)
     assert result.converged, result.message
     for name in free:
         assert result.values[name] == pytest.approx(float(getattr(true.history, name)), rel=0.01)
@@ -217,16 +222,16 @@ def test_paper_recipe_recovers_mh_time_constants(default_params):
     from fitting.recipes import run_recipe
 
     true = default_params["mh"]
-    stretch = synthetic("mh", true, ramps=(mj.Ramp(8.0, after=0.6),)).trials[0]
+    stretch = synthetic("mh", true, ramps=(mj.Ramp(8.0, after=0.6),), dt=COARSE_DT).trials[0]
     iso = mj.isometric(float(mj.elements.optimum_mtc_length(true.muscle)), stim_off=0.85, t_end=0.9)
-    iso_force = np.asarray(mj.simulate("mh", true, iso).F)
+    iso_force = np.asarray(mj.simulate("mh", true, iso, dt=COARSE_DT).F)
     trials = (
         Trial("iso", None, iso, iso_force, {"kind": "isometric", "role": "isometric_long"}),
         stretch,
     )
     data = Dataset("rat GM", 30.0, "simulated in the test", True, {}, trials)
     start = with_values(true, {"T_ec": 1.3 * true.history.T_ec, "T_co": 0.7 * true.history.T_co})
-    final, stages = run_recipe("mh", start, data, dt=mj.DEFAULT_DT, steps=60)
+    final, stages = run_recipe("mh", start, data, dt=COARSE_DT, steps=60)
     assert [s.free for s in stages] == [("T_co",), ("T_ec",)]
     assert final.converged and set(final.per_trial_rmse_N) == {"iso", "t0"}
     assert final.values["T_co"] == pytest.approx(true.history.T_co, rel=0.01)
