@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from test_fitting import RAMPS, synthetic
+from test_fitting import COARSE_DT, RAMPS, synthetic
 
 import muscle_jax as mj
 from fitting import fit, make_batches
@@ -39,7 +39,9 @@ def _checkpoint_step(path) -> int:
 def test_killed_fit_resumes_to_the_uninterrupted_result(tmp_path, default_params):
     true = default_params["mh"]
     data = tmp_path / "data"
-    write_dataset(synthetic("mh", true, ramps=RAMPS[:2], noise=0.02, seed=11), data)
+    # Data and fit at a coarse CE step: resuming is exact at any step.
+    noisy = synthetic("mh", true, ramps=RAMPS[:2], noise=0.02, seed=11, dt=COARSE_DT)
+    write_dataset(noisy, data)
     start = tmp_path / "start.json"
     mj.save_params(
         with_values(true, {"T_ec": 1.3 * true.history.T_ec, "T_co": 0.7 * true.history.T_co}),
@@ -47,7 +49,7 @@ def test_killed_fit_resumes_to_the_uninterrupted_result(tmp_path, default_params
         model="mh",
     )
     args = ["fit", "--model", "mh", "--data", str(data), "--params", str(start)]
-    args += ["--optimizer", "adam", "--steps", "200", "--json"]
+    args += ["--optimizer", "adam", "--steps", "200", "--dt", f"{COARSE_DT:g}", "--json"]
 
     status, stdout = run([*args, "--out", str(tmp_path / "whole")])
     assert status == 0
