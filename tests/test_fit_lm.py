@@ -302,7 +302,9 @@ def test_a_start_with_nan_all_around_stops_at_its_last_good_point(monkeypatch, c
 
 
 #: The optimisation loop of the ``noisy`` fixture's fit, 4 steps, on 2 emulated CPU devices with
-#: the trials split across them (the final evaluation, unsharded in part, is left out).
+#: the trials split across them (the final evaluation, unsharded in part, is left out). The
+#: trials come from the file the test writes (protocols and forces as this process made them),
+#: so that the subprocess compiles only the sharded fit.
 SHARDED = textwrap.dedent(
     """
     import sys
@@ -319,13 +321,20 @@ SHARDED = textwrap.dedent(
     jax.config.update("jax_enable_x64", True)
     assert len(jax.devices()) == 2, jax.devices()
     true = mj.load_params(None, model="mh")
-    rng = np.random.default_rng(5)
-    trials = []
-    for i, ramp in enumerate((mj.Ramp(-27.0), mj.Ramp(8.0))):
-        protocol = mj.isokinetic(ramp, muscle=true.muscle)
-        force = np.asarray(mj.simulate("mh", true, protocol, dt=1e-3).F)
-        force = force + 0.02 * rng.normal(size=force.shape)
-        trials.append(Trial(f"t{i}", None, protocol, force, {}))
+    with np.load(sys.argv[2]) as saved:
+        trials = [
+            Trial(
+                f"t{i}",
+                None,
+                mj.Protocol(
+                    saved[f"time{i}"], saved[f"l_m{i}"], saved[f"stimulation{i}"],
+                    float(saved["sample_dt"]),
+                ),
+                saved[f"force{i}"],
+                {},
+            )
+            for i in range(int(saved["n"]))
+        ]
     data = Dataset("rat GM", 30.0, "simulated", True, {}, tuple(trials))
     start = with_values(true, {"T_ec": 0.8 * true.history.T_ec, "T_co": 1.25 * true.history.T_co})
     batches = make_batches(data, start)
@@ -341,13 +350,21 @@ SHARDED = textwrap.dedent(
 )
 
 
-def test_a_sharded_fit_equals_the_unsharded_one(tmp_path, noisy):
+def test_a_sharded_fit_equals_the_unsharded_one(tmp_path, noisy, true):
     start, batches = noisy
     plain = fit("mh", start, batches, FREE, optimizer="lm", steps=4, dt=DT)
+    trials = _dataset(true, noise=NOISE_N, seed=5).trials
+    saved = tmp_path / "trials.npz"
+    arrays = {"n": len(trials), "sample_dt": trials[0].protocol.sample_dt}
+    for i, trial in enumerate(trials):
+        p = trial.protocol
+        arrays |= {f"time{i}": p.time, f"l_m{i}": p.l_m, f"stimulation{i}": p.stimulation}
+        arrays[f"force{i}"] = trial.force
+    np.savez(saved, **arrays)
     path = tmp_path / "sharded.npz"
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     done = subprocess.run(
-        [sys.executable, "-c", SHARDED, str(path)],
+        [sys.executable, "-c", SHARDED, str(path), str(saved)],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=900,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
