@@ -55,8 +55,8 @@ from muscle_jax.status import SolverStatus, first_failure, solver_status
 #: The models compared, in the order every table lists them: H, MH, MH with the permanent
 #: component (:data:`fitting.pipeline.VARIANTS`) and ED.
 COMPARED = ("h", "mh", "mh_permanent", "ed")
-#: Default window of the history measure: the last second of stimulation (s), as
-#: docs/validation.py measures the residual force enhancement.
+#: Default window of the history measure: the last second of stimulation (s), as the residual
+#: force enhancement of the cat soleus recordings is measured (docs/validation.md).
 DEFAULT_WINDOW_S = 1.0
 #: Length change (mm) over the stimulated samples below which a trial is isometric, and the
 #: largest difference (mm) between a trial's final length and an isometric trial's length for
