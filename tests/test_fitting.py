@@ -36,6 +36,12 @@ def synthetic(model, params, ramps=RAMPS, noise=0.0, seed=0, dt=mj.DEFAULT_DT):
     return Dataset("rat GM", 30.0, "simulated in the test", True, {}, tuple(trials))
 
 
+#: The ED truth's B (F_o/l_oce) in the recovery test: ed_default's B is 0 (its kernel fit keeps
+#: the amplitudes non-negative, and B went to that bound), where neither a start 30 % off nor a
+#: relative recovery of B means anything.
+RECOVERY_ED_B = 30.0
+
+
 def _off(params, names, factor=1.3):
     return with_values(params, {n: factor * float(getattr(params.history, n)) for n in names})
 
@@ -45,6 +51,8 @@ def _off(params, names, factor=1.3):
 )
 def test_parameter_recovery_from_noise_free_traces(model, free, default_params):
     true = default_params[model]
+    if model == "ed":
+        true = with_values(true, {"B": RECOVERY_ED_B})
     data = synthetic(model, true, dt=COARSE_DT)
     start = _off(true, free)
     result = fit(model, start, make_batches(data, start), free, steps=100, dt=COARSE_DT)

@@ -7,6 +7,7 @@ import pytest
 
 import muscle_jax as mj
 from muscle_jax.history.modified_hill import MHConstants
+from muscle_jax.params import with_values
 from muscle_jax.simulate import DEFAULT_DT, _simulate
 
 PAPER = [
@@ -94,6 +95,10 @@ def _loss_fn(model, p, names, protocols):
 @pytest.mark.parametrize("model", ["mh", "ed"])
 def test_gradients_wrt_history_constants_match_finite_differences(model, default_params):
     p = default_params[model]
+    if model == "ed":
+        # ed_default's B is 0 (its kernel fit keeps the amplitudes non-negative), where the
+        # decay rate b has no effect; a non-zero B lets every constant show.
+        p = with_values(p, {"B": 30.0})
     names = HISTORY_CONSTANTS[model]
     protocols = [mj.isokinetic(mj.Ramp(-27.0)), mj.isokinetic(mj.Ramp(8.0))]
     loss = _loss_fn(model, p, names, protocols)
