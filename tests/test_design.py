@@ -233,3 +233,14 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["design", "--model", "mh", "--noise", "0", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--noise" in err[0]
+
+
+@pytest.mark.parametrize("option", ["--noise", "--prior"])
+def test_cli_refuses_a_device_as_its_noise_or_prior_file(tmp_path, capsys, option):
+    from muscle_jax.cli import main
+
+    out = tmp_path / "out"
+    assert main(["design", "--model", "mh", option, "/dev/zero", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "/dev/zero" in err[0] and "not a file" in err[0]
+    assert not out.exists()

@@ -39,7 +39,8 @@ from muscle_jax.cli.options import (
 )
 from muscle_jax.cli.output import claim_out, command_inputs
 from muscle_jax.datasets import load_dataset
-from muscle_jax.files import write_text_atomic
+from muscle_jax.files import read_input_bytes, write_text_atomic
+from muscle_jax.params import MAX_FILE_BYTES
 from muscle_jax.plotting import plot_design, save_figure
 from muscle_jax.protocols import SAMPLE_DT
 from muscle_jax.simulate import DEFAULT_DT
@@ -145,10 +146,10 @@ def noise_level(text: str | None) -> float:
     try:
         value = float(text)
     except ValueError:
+        raw = read_input_bytes(text, what="fit.json", limit=MAX_FILE_BYTES, error=UsageError)
         try:
-            doc = json.loads(Path(text).read_text(encoding="utf-8"))
-            value = float(doc["rmse_N"])
-        except (OSError, ValueError, KeyError, TypeError):
+            value = float(json.loads(raw)["rmse_N"])
+        except (ValueError, KeyError, TypeError):
             raise UsageError(
                 f"--noise {text}: neither a number (N) nor a fit.json with rmse_N"
             ) from None
@@ -160,8 +161,9 @@ def noise_level(text: str | None) -> float:
 def _prior(path: Path | None) -> dict[str, tuple[float, float]] | None:
     if path is None:
         return None
+    raw = read_input_bytes(path, what="prior file", limit=MAX_FILE_BYTES, error=UsageError)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(raw)
         return {k: (float(v["mean"]), float(v["sd"])) for k, v in doc.items()}
     except (ValueError, KeyError, TypeError, AttributeError):
         raise UsageError(
