@@ -237,6 +237,13 @@ def _pipeline_lines(pipelines: dict[str, Pipeline]) -> list[str]:
     return lines
 
 
+def _fold_trials(fold: dict, part: str, folds: int) -> str:
+    """The trial ids of a fold's ``part`` ("train" or "test"), named by the fold where there are
+    several."""
+    ids = ", ".join(fold[part])
+    return ids if folds == 1 else f"{fold['name']}: {ids}"
+
+
 def report_text(
     doc: dict, pipelines: dict[str, Pipeline], datasets: Sequence[Dataset], comparison: Comparison
 ) -> str:
@@ -257,9 +264,9 @@ def report_text(
         *_pipeline_lines(pipelines),
         "",
         "Held-out trials: "
-        + "; ".join(f"{f['name']}: {', '.join(f['test'])}" for f in doc["folds"])
+        + "; ".join(_fold_trials(f, "test", len(doc["folds"])) for f in doc["folds"])
         + ". Trained on: "
-        + "; ".join(f"{f['name']}: {', '.join(f['train'])}" for f in doc["folds"])
+        + "; ".join(_fold_trials(f, "train", len(doc["folds"])) for f in doc["folds"])
         + ".",
         "",
         "## Per model (held-out trials pooled)",
