@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from jax.sharding import Mesh
 
+from fitting.kinds import LENGTH_TOLERANCE_MM, stimulated, trial_kind
 from fitting.loss import make_batches, predict
 from fitting.pipeline import (
     CalibrationResult,
@@ -45,8 +46,9 @@ from fitting.pipeline import (
     calibrate,
     plan,
 )
+from fitting.start import Start, starting_constants
 from muscle_jax.analysis.trials import analyze_trial
-from muscle_jax.datasets import Dataset, Trial, model_protocol
+from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
 from muscle_jax.sharding import gather
@@ -58,10 +60,6 @@ COMPARED = ("h", "mh", "mh_permanent", "ed")
 #: Default window of the history measure: the last second of stimulation (s), as the residual
 #: force enhancement of the cat soleus recordings is measured (docs/validation.md).
 DEFAULT_WINDOW_S = 1.0
-#: Length change (mm) over the stimulated samples below which a trial is isometric, and the
-#: largest difference (mm) between a trial's final length and an isometric trial's length for
-#: that to be its reference: the imported cat soleus isometric trials vary by 0.06 mm.
-LENGTH_TOLERANCE_MM = 0.2
 #: Fields :func:`field_value` computes from a trial's manifest protocol besides its own keys.
 SPLIT_FIELDS = ("speed", "amplitude", "protocol", "subject", "role")
 #: Fewest paired held-out trials for the Wilcoxon signed-rank test: its smallest two-sided p is
@@ -69,14 +67,13 @@ SPLIT_FIELDS = ("speed", "amplitude", "protocol", "subject", "role")
 MIN_WILCOXON = 6
 #: Fewest held-out trials per model for Tukey's HSD (each group needs a variance).
 MIN_TUKEY = 2
-#: Starting set and time step (s) of :func:`default_pipeline`.
-DEFAULT_PARAMS = "rat_gm"
+#: Time step (s) of :func:`default_pipeline`.
 DEFAULT_DT_S = 1e-3
 #: The free constants of :func:`default_pipeline`'s stages.
 ELEMENTS = ("F_o", "l_osee", "tau_rise", "tau_decay")
 PASSIVE = ("pee_p", "pee_r")
 ECCENTRIC = {
-    "h": ("fv_c_ec", "fv_b_ec"),
+    "h": ("fv_c_ec",),
     "mh": ("h_ec", "f_ec", "T_ec"),
     "mh_permanent": ("h_ec", "T_ec", "p_ec"),
 }
@@ -89,31 +86,6 @@ class CompareError(MuscleJaxError):
 
 
 # --- trials ------------------------------------------------------------------------------------
-
-
-def _stimulated(trial: Trial) -> np.ndarray:
-    return np.asarray(model_protocol(trial).stimulation) > 0
-
-
-def trial_kind(trial: Trial) -> str:
-    """What a trial is for the comparison, from its recorded columns: ``"workloop"`` (its
-    protocol's ``kind``), ``"passive"`` (never stimulated), ``"isometric"`` (length within
-    :data:`LENGTH_TOLERANCE_MM` while stimulated), ``"stretch"`` or ``"shortening"`` (longer or
-    shorter at the end of stimulation than at its start by more than that), else ``"other"``."""
-    if trial.info.get("kind") == "workloop":
-        return "workloop"
-    on = _stimulated(trial)
-    if not on.any():
-        return "passive"
-    length = np.asarray(trial.protocol.l_m)[on]
-    if float(np.ptp(length)) <= LENGTH_TOLERANCE_MM:
-        return "isometric"
-    change = float(length[-1] - length[0])
-    if change > LENGTH_TOLERANCE_MM:
-        return "stretch"
-    if change < -LENGTH_TOLERANCE_MM:
-        return "shortening"
-    return "other"
 
 
 def _number(value: Any) -> float | None:
@@ -220,9 +192,7 @@ def _ids(trials: Sequence[Trial]) -> tuple[str, ...]:
     return tuple(t.id for t in trials)
 
 
-def default_pipeline(
-    dataset: Dataset, *, params: str = DEFAULT_PARAMS, steps: int = 100
-) -> Pipeline:
+def default_pipeline(dataset: Dataset, *, params: str | None = None, steps: int = 100) -> Pipeline:
     """A pipeline for any dataset, built from its trials' kinds (:func:`trial_kind`):
 
     1. ``elements`` (H) on the isometric and passive trials: ``F_o``, ``l_osee``, ``tau_rise``,
@@ -231,12 +201,17 @@ def default_pipeline(
     2. ``history`` (each model) on the isometric trials and every stretch, shortening, work loop
        and other stimulated trial: MH's eccentric constants (``h_ec``, ``f_ec``, ``T_ec``;
        ``mh_permanent``: ``h_ec``, ``T_ec``, ``p_ec``) where there are stretches or work loops,
-       its concentric ones likewise for shortenings, ED's amplitudes ``A``-``D``, and for H its
-       eccentric force-velocity branch (``fv_c_ec``, ``fv_b_ec``) where there are stretches or
-       work loops (H is skipped there otherwise: it has no history constants).
+       its concentric ones likewise for shortenings, ED's amplitudes ``A``-``D``, and for H the
+       asymptote ``fv_c_ec`` of its eccentric force-velocity branch where there are stretches or
+       work loops (H is skipped there otherwise: it has no history constants; its slope
+       ``fv_b_ec`` stays fixed, since freeing it lets the branch become a step that the
+       simulation of a stretch does not solve, docs/compare.md).
 
-    The time step is :data:`DEFAULT_DT_S`, or the shortest sample interval where that is
-    shorter. Raises :class:`~fitting.pipeline.PipelineError` where no trial shows history."""
+    The fit starts from ``params`` (a built-in name or a file) where given, else from the
+    constants :func:`fitting.start.starting_constants` finds for the dataset (the set its muscle
+    names, or the rat medial gastrocnemius scaled to the recordings). The time step is
+    :data:`DEFAULT_DT_S`, or the shortest sample interval where that is shorter. Raises
+    :class:`~fitting.pipeline.PipelineError` where no trial shows history."""
     kinds = {t.id: trial_kind(t) for t in dataset.trials}
 
     def of(*wanted: str) -> list[Trial]:
@@ -279,14 +254,19 @@ def default_pipeline(
     intervals = [float(np.median(np.diff(t.protocol.time))) for t in dataset.trials]
     shortest = min(intervals, default=DEFAULT_DT_S)
     dt = DEFAULT_DT_S if shortest > DEFAULT_DT_S * (1 - 1e-6) else shortest
+    start = Start(params, summary=f"the parameter set {params!r}") if params else None
+    start = start or starting_constants(dataset)
     return Pipeline(
         model="mh",
-        params=params,
+        params=start.params,
         stages=tuple(stages),
         dt_s=dt,
         description="the default pipeline of muscle-jax compare, built from the training "
         "trials' kinds (docs/compare.md)",
         source="the default pipeline",
+        start=start.values,
+        start_sources=start.sources,
+        start_summary=start.summary,
     )
 
 
@@ -345,12 +325,12 @@ def reference_trial(trial: Trial, pool: Sequence[Trial]) -> Trial | None:
     where there is none (or ``trial`` is not a stretch or a shortening)."""
     if trial_kind(trial) not in ("stretch", "shortening"):
         return None
-    end = float(np.asarray(trial.protocol.l_m)[_stimulated(trial)][-1])
+    end = float(np.asarray(trial.protocol.l_m)[stimulated(trial)][-1])
     best, distance = None, LENGTH_TOLERANCE_MM
     for other in pool:
         if other.subject != trial.subject or trial_kind(other) != "isometric":
             continue
-        d = abs(float(np.mean(np.asarray(other.protocol.l_m)[_stimulated(other)])) - end)
+        d = abs(float(np.mean(np.asarray(other.protocol.l_m)[stimulated(other)])) - end)
         if d <= distance:
             best, distance = other, d
     return best

@@ -24,7 +24,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,13 @@ from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.files import display_path, read_input_bytes
 from muscle_jax.models import MODELS, Params
-from muscle_jax.params import builtin_names, load_params, params_to_values
+from muscle_jax.params import (
+    builtin_names,
+    load_params,
+    params_from_values,
+    params_to_values,
+    with_values,
+)
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.status import SolverStatus
 
@@ -113,7 +119,10 @@ class PipelineStage:
 class Pipeline:
     """A calibration pipeline (:func:`load_pipeline`): the target ``model``, the starting
     parameter set ``params`` (built-in name or file path), the time step ``dt_s`` (s) and the
-    stages in order."""
+    stages in order. ``start`` replaces constants of ``params`` before the first stage (for the
+    default pipeline of ``compare``, values estimated from the recordings,
+    :func:`fitting.start.starting_constants`), each with how it was found in ``start_sources``;
+    ``start_summary`` says in one line where the start comes from."""
 
     model: str
     params: str
@@ -121,6 +130,20 @@ class Pipeline:
     dt_s: float = DEFAULT_DT
     description: str = ""
     source: str = "pipeline"
+    start: dict[str, float] = field(default_factory=dict)
+    start_sources: dict[str, str] = field(default_factory=dict)
+    start_summary: str = ""
+
+
+def start_params(pipeline: Pipeline, model: str) -> Params:
+    """The constants ``pipeline`` starts from for target ``model``: its ``params`` loaded for the
+    model's base (:func:`base_model`) with ``start`` in place, checked as any parameter set."""
+    params = load_params(pipeline.params, model=base_model(model))
+    if not pipeline.start:
+        return params
+    started = with_values(params, pipeline.start)
+    values = params_to_values(started)
+    return params_from_values(MODELS[base_model(model)], values, f"{pipeline.source}: start")
 
 
 @dataclass(frozen=True)
@@ -416,14 +439,14 @@ def calibrate(
       stage_done: called with each stage's :class:`StageResult` (a skipped one too) as it ends.
 
     Each stage starts from the constants the stages before it found (the first from
-    ``pipeline.params``, loaded for the target model); an H stage's result replaces the element
+    :func:`start_params`); an H stage's result replaces the element
     constants only. Everything is checked (:func:`check_pipeline`, the trial selections and the
     subjects' overrides) before the first fit.
     """
     model = pipeline.model if model is None else model
     stages = plan(pipeline, dataset, model)
     say = progress or (lambda _line: None)
-    params = load_params(pipeline.params, model=base_model(model))
+    params = start_params(pipeline, model)
     t0 = time.perf_counter()
     results = []
     solver: SolverStatus | None = None

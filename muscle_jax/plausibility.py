@@ -88,7 +88,7 @@ def _set_constants(name: str) -> tuple[tuple[str, float], ...]:
     return tuple((k, float(getattr(muscle, k))) for k in _SCALE_CONSTANTS)
 
 
-def _named_set(muscle: str) -> str | None:
+def named_set(muscle: str) -> str | None:
     """The built-in parameter set that a muscle's name names (:data:`MUSCLES`), or ``None``."""
     name = " ".join(muscle.lower().replace("_", " ").split())
     for key, set_name in MUSCLES.items():
@@ -104,7 +104,7 @@ def muscle_scale(
     constants ``overrides`` of its ``subject`` (``F_o``, ``l_oce``, ``l_osee`` are used): each
     constant from the subject, else from the built-in set the name names (:data:`MUSCLES`), else
     the span of :data:`ANY_MUSCLE`."""
-    set_name = _named_set(muscle)
+    set_name = named_set(muscle)
     known = dict(_set_constants(set_name)) if set_name else {}
     own = {k: float(v) for k, v in (overrides or {}).items() if k in _SCALE_CONSTANTS}
     known.update(own)

@@ -403,9 +403,10 @@ def test_default_pipeline_follows_the_trial_kinds(data):
         "ed": ("A", "B", "C", "D"),
         "mh": ("h_ec", "f_ec", "T_ec", "h_co", "f_co", "T_co"),
         "mh_permanent": ("h_ec", "T_ec", "p_ec", "h_co", "T_co", "p_co"),
-        "h": ("fv_c_ec", "fv_b_ec"),
+        "h": ("fv_c_ec",),
     }
-    assert pipeline.dt_s == DT and pipeline.params == "rat_gm"
+    # the trials' muscle names the rat_gm set: it starts from that, unchanged
+    assert pipeline.dt_s == DT and pipeline.params == "rat_gm" and pipeline.start == {}
     shortening = dataclasses.replace(
         whole, trials=tuple(t for t in whole.trials if trial_kind(t) != "stretch")
     )

@@ -26,7 +26,7 @@ from fitting.compare import (
     split,
     stages_run,
 )
-from fitting.pipeline import Pipeline, StageResult, base_model, load_pipeline, plan
+from fitting.pipeline import Pipeline, StageResult, base_model, load_pipeline, plan, start_params
 from muscle_jax.budget import dataset_budget
 from muscle_jax.cli.compare_report import (
     LABELS,
@@ -54,7 +54,7 @@ from muscle_jax.cli.output import claim_out, command_inputs, writing
 from muscle_jax.datasets import Dataset, load_dataset
 from muscle_jax.errors import SolverError
 from muscle_jax.files import display_path, write_text_atomic
-from muscle_jax.params import load_params, parameter_files, params_document
+from muscle_jax.params import parameter_files, params_document
 from muscle_jax.plotting import save_figure
 
 #: The files written for every comparison (besides one params-<model>.json per model and fold).
@@ -129,7 +129,8 @@ def add_parser(commands) -> None:
         "--params",
         metavar="NAME|FILE",
         help="starting constants of the calibration (default: the pipeline's 'params'; for the "
-        "default pipeline rat_gm)",
+        "default pipeline, the built-in set the dataset's muscle names, else rat_gm scaled to "
+        "the recordings, docs/compare.md)",
     )
     parser.add_argument(
         "--models",
@@ -190,9 +191,12 @@ def _fold_pipelines(args: argparse.Namespace, folds: Sequence[Fold]) -> dict[str
     file = load_pipeline(args.pipeline) if args.pipeline is not None else None
     out = {}
     for fold in folds:
-        pipeline = file if file is not None else default_pipeline(fold.train)
-        if args.params is not None:
-            pipeline = dataclasses.replace(pipeline, params=args.params)
+        if file is None:
+            pipeline = default_pipeline(fold.train, params=args.params)
+        elif args.params is not None:
+            pipeline = dataclasses.replace(file, params=args.params)
+        else:
+            pipeline = file
         out[fold.name] = pipeline
     return out
 
@@ -223,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
     for fold in folds:
         pipeline = pipelines[fold.name]
         for model in args.models:
-            load_params(pipeline.params, model=base_model(model))
+            start_params(pipeline, model)
             for planned in plan(pipeline, fold.train, model):
                 if planned.free is None or planned.data is None:
                     continue

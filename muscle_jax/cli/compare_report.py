@@ -18,6 +18,7 @@ from fitting.compare import (
     Comparison,
 )
 from fitting.pipeline import Pipeline
+from fitting.start import UNITS
 from muscle_jax.cli.options import (
     finite_tree,
     shown,
@@ -191,6 +192,11 @@ def comparison_document(
             ],
             "pipeline": first.source,
             "params": first.params,
+            "start": {
+                fold: {"summary": p.start_summary, "values": p.start, "sources": p.start_sources}
+                for fold, p in pipelines.items()
+                if p.start_summary
+            },
             "dt_s": first.dt_s,
             "window_s": comparison.window_s,
             "synthetic": any(d.synthetic for d in datasets),
@@ -213,11 +219,16 @@ def _pipeline_lines(pipelines: dict[str, Pipeline]) -> list[str]:
     lines = []
     seen = set()
     for fold, pipeline in pipelines.items():
+        start = shown(pipeline.start_summary) if pipeline.start_summary else None
         text = [
             f"- {shown(pipeline.source)}"
             + (f" ({fold})" if len(pipelines) > 1 else "")
-            + f": starting from `{shown(pipeline.params)}`, dt {pipeline.dt_s:g} s:"
+            + f": starting from {start or f'`{shown(pipeline.params)}`'}, dt {pipeline.dt_s:g} s:"
         ]
+        for name, value in pipeline.start.items():
+            how = pipeline.start_sources.get(name, "")
+            unit = f" {UNITS[name]}" if name in UNITS else ""
+            text.append(f"  - start `{name}` = {value:.6g}{unit}{f': {shown(how)}' if how else ''}")
         for stage in pipeline.stages:
             free = (
                 ", ".join(stage.free)
