@@ -62,6 +62,12 @@ COMPARED = ("h", "mh", "mh_permanent", "ed")
 DEFAULT_WINDOW_S = 1.0
 #: Fields :func:`field_value` computes from a trial's manifest protocol besides its own keys.
 SPLIT_FIELDS = ("speed", "amplitude", "protocol", "subject", "role")
+#: The fields :func:`default_split` tries, in order: a contraction history model is judged by
+#: whether constants fitted at some speeds and amplitudes predict others (the paper's ramps
+#: differ in both), then by whether they carry over to another animal.
+DEFAULT_SPLIT_FIELDS = ("speed", "amplitude", "subject", "protocol")
+#: The trial kinds that show contraction history (a training set needs one).
+HISTORY_KINDS = ("stretch", "shortening", "workloop", "other")
 #: Fewest paired held-out trials for the Wilcoxon signed-rank test: its smallest two-sided p is
 #: 2 / 2**n, below 0.05 only from n = 6.
 MIN_WILCOXON = 6
@@ -183,6 +189,31 @@ def split(dataset: Dataset, spec: str) -> list[Fold]:
             )
         )
     return folds
+
+
+def default_split(dataset: Dataset) -> str:
+    """The split of ``compare --data DIR`` without ``--split``: leave one group out by the first
+    field of :data:`DEFAULT_SPLIT_FIELDS` with at least two values whose every fold keeps a
+    trial that shows history (:data:`HISTORY_KINDS`) among its training trials and holds one
+    out. Raises :class:`CompareError` where no field does."""
+    for field in DEFAULT_SPLIT_FIELDS:
+        values = {field_value(t, field) for t in dataset.trials} - {None}
+        if len(values) < 2:
+            continue
+        folds = split(dataset, field)
+        if all(
+            any(trial_kind(t) in HISTORY_KINDS for t in fold.train.trials)
+            and any(trial_kind(t) in HISTORY_KINDS for t in fold.test.trials)
+            for fold in folds
+        ):
+            return field
+    shown = sum(trial_kind(t) in HISTORY_KINDS for t in dataset.trials)
+    raise CompareError(
+        f"no field of {list(DEFAULT_SPLIT_FIELDS)} splits the trials so that every fold trains "
+        f"on a stretch, shortening or work loop and holds one out ({shown} of the "
+        f"{len(dataset.trials)} trial(s) is one); give --split FIELD[=VALUE], or --train DIR "
+        "--test DIR"
+    )
 
 
 # --- the default pipeline ----------------------------------------------------------------------

@@ -20,7 +20,14 @@ import pytest
 
 import muscle_jax as mj
 from fitting import compare as compare_lib
-from fitting.compare import default_pipeline, paired_tests, reference_trial, split, trial_kind
+from fitting.compare import (
+    default_pipeline,
+    default_split,
+    paired_tests,
+    reference_trial,
+    split,
+    trial_kind,
+)
 from fitting.pipeline import PipelineError, calibrate, load_pipeline
 from muscle_jax import cli
 from muscle_jax.datasets import model_protocol
@@ -348,6 +355,27 @@ def test_split_holds_out_a_group_and_keeps_fieldless_trials_for_training(data):
     trials = {t.id: t for t in whole.trials}
     assert reference_trial(trials["stretch_20"], [trials["iso_a"]]) is trials["iso_a"]
     assert reference_trial(trials["iso_a"], whole.trials) is None
+
+
+def test_default_split_takes_the_first_field_that_leaves_history_on_both_sides(data):
+    whole = mj.load_dataset(data / "whole")
+    assert default_split(whole) == "speed"
+
+    def relabelled(trial):
+        if "speed_mm_s" not in trial.info:
+            return trial
+        amplitude = 1.0 if trial.id.endswith("10") else 2.0
+        info = {**trial.info, "speed_mm_s": 10.0, "amplitude_mm": amplitude}
+        return dataclasses.replace(trial, info=info)
+
+    one_speed = dataclasses.replace(whole, trials=tuple(map(relabelled, whole.trials)))
+    assert default_split(one_speed) == "amplitude"
+    # one stretch only: every split leaves a fold with no history to train on or to hold out
+    few = dataclasses.replace(
+        whole, trials=tuple(t for t in whole.trials if t.id in ("iso_a", "iso_b", "stretch_10"))
+    )
+    with pytest.raises(compare_lib.CompareError, match=r"no field of .* splits the trials"):
+        default_split(few)
 
 
 def test_paired_tests_need_scipy_and_enough_trials(monkeypatch):

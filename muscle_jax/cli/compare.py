@@ -23,6 +23,7 @@ from fitting.compare import (
     Fold,
     compare_models,
     default_pipeline,
+    default_split,
     split,
     stages_run,
 )
@@ -114,7 +115,8 @@ def add_parser(commands) -> None:
         metavar="FIELD[=VALUE]",
         help="hold out the trials of each value of FIELD in turn (leave one group out), or only "
         "those whose FIELD is VALUE: speed, amplitude, protocol, subject, role or a key of the "
-        "trials' manifest protocol",
+        "trials' manifest protocol (default with --data: the first of speed, amplitude, subject, "
+        "protocol by which every fold trains on and holds out a trial that shows history)",
     )
     parser.add_argument("--train", type=path_arg, metavar="DIR", help="training dataset folder")
     parser.add_argument("--test", type=path_arg, metavar="DIR", help="held-out dataset folder")
@@ -178,11 +180,14 @@ def _folds(args: argparse.Namespace) -> tuple[list[Fold], list[Dataset], str]:
             )
         what = f"trained on {display_path(args.train)}, tested on {display_path(args.test)}"
         return [Fold("test", train, test)], [train, test], what
-    if args.data is None or args.split is None:
-        raise CompareError("give --train DIR --test DIR, or --data DIR --split FIELD[=VALUE]")
+    if args.data is None:
+        raise CompareError("give --train DIR --test DIR, or --data DIR [--split FIELD[=VALUE]]")
     dataset = load_dataset(args.data)
-    folds = split(dataset, args.split)
-    return folds, [dataset], f"{display_path(args.data)} split by {args.split}"
+    if args.split is not None:
+        field, how = args.split, ""
+    else:
+        field, how = default_split(dataset), " (the default, docs/compare.md)"
+    return split(dataset, field), [dataset], f"{display_path(args.data)} split by {field}{how}"
 
 
 def _fold_pipelines(args: argparse.Namespace, folds: Sequence[Fold]) -> dict[str, Pipeline]:
