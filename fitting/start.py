@@ -48,7 +48,7 @@ from fitting.pipeline import PipelineError
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.elements import optimum_mtc_length
 from muscle_jax.params import load_params
-from muscle_jax.plausibility import named_set
+from muscle_jax.plausibility import ANY_MUSCLE, named_set
 
 #: The built-in set scaled to the recordings where the dataset names no known muscle.
 REFERENCE = "rat_gm"
@@ -216,6 +216,16 @@ def starting_constants(dataset: Dataset) -> Start:
     F_o = best.force_N
     scale = best.length_mm / float(optimum_mtc_length(reference))
     stretch_ref = (ref["F_o"] / ref["see_s"]) ** (1.0 / ref["see_u"])
+    low, high = ANY_MUSCLE["l_mtc"]
+    l_mtc = (ref["l_oce"] + ref["l_osee"]) * scale
+    if not low <= l_mtc <= high:
+        raise PipelineError(
+            f"trial {best.trial.id!r} of muscle {dataset.muscle!r}: its MTC length "
+            f"{best.length_mm:.4g} mm scales {REFERENCE} to l_oce + l_osee = {l_mtc:.4g} mm, "
+            f"outside the span of all muscles ({low:g}-{high:g} mm); are the lengths the MTC's "
+            "own (an import mapping's length_offset_mm adds the length at zero)? give --params "
+            "(a parameter set of this muscle)"
+        )
     kind = "isometric trial" if isometric else "stimulated trial (no isometric one)"
     where = f"{kind} {best.trial.id!r}"
     estimates: dict[str, tuple[float, str]] = {

@@ -110,3 +110,17 @@ def test_no_active_force_is_refused(dataset):
     passive = dataclasses.replace(dataset, trials=dataset.trials[2:])
     with pytest.raises(PipelineError, match="no trial of muscle 'an unnamed muscle' has an active"):
         starting_constants(passive)
+
+
+def test_lengths_that_are_no_mtc_length_are_refused(dataset):
+    """A length channel recorded from zero (a lever's travel, no offset) makes a muscle of a few
+    millimetres: refused, not fitted."""
+
+    def shifted(trial):
+        l_m = np.asarray(trial.protocol.l_m) - float(trial.protocol.l_m[0]) + 1.0
+        protocol = mj.make_protocol(trial.protocol.time, l_m, trial.protocol.stimulation)
+        return dataclasses.replace(trial, protocol=protocol)
+
+    lever = dataclasses.replace(dataset, trials=tuple(map(shifted, dataset.trials)))
+    with pytest.raises(PipelineError, match=r"outside the span of all muscles \(5-500 mm\)"):
+        starting_constants(lever)
