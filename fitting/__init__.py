@@ -6,7 +6,9 @@ masked loss over trials), :mod:`fitting.optimize` (optax L-BFGS / Adam, or optim
 Levenberg-Marquardt from :mod:`fitting.least_squares`; several starts),
 :mod:`fitting.uncertainty` (Gauss-Newton standard errors), :mod:`fitting.recipes` (the paper's
 staged procedure), :mod:`fitting.pipeline` (a staged calibration described in a file),
-:mod:`fitting.design` (experiment design by Fisher information: ``from fitting import design``).
+:mod:`fitting.design` (experiment design by Fisher information: ``from fitting import design``;
+its candidate space in :mod:`fitting.design_space`, its check by simulation in
+:mod:`fitting.design_check`).
 """
 
 from fitting.loss import TrialBatch, make_batches, residuals, weighted_loss

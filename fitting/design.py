@@ -32,12 +32,13 @@ Search: greedy (each step adds the candidate that improves the criterion most; a
 What it assumes: the model is right, the noise is white and Gaussian with a known SD, and the
 force is close to linear in the constants over their standard errors (local linearisation, at
 the current best guess or at each prior draw). ``docs/design.md`` shows how far that holds
-(:func:`check`).
+(:func:`fitting.design_check.check`).
+
+The candidate space and the protocol objects are in :mod:`fitting.design_space`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 import time
@@ -50,10 +51,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from fitting.loss import TrialBatch, make_batches, predict
-from fitting.optimize import fit
+from fitting.design_space import (
+    LONGEST_S,
+    candidate_grid,
+    duration_s,
+    protocol_of,
+    random_candidates,
+)
+from fitting.loss import TrialBatch, predict
+from muscle_jax.budget import Budget, estimate, sample_count
 from muscle_jax.datasets import Dataset, Trial, model_protocol, subject_muscle
-from muscle_jax.elements import Muscle, optimum_mtc_length
+from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
 from muscle_jax.params import (
@@ -65,10 +73,41 @@ from muscle_jax.params import (
     with_values,
 )
 from muscle_jax.protocols import SAMPLE_DT, Protocol
-from muscle_jax.pulse_protocols import WorkLoop, work_loop
 from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.status import SOLVED
+
+__all__ = [
+    "CHUNK",
+    "CRITERIA",
+    "DEFAULT_NOISE_N",
+    "RIDGE",
+    "SCREEN_DT",
+    "DesignResult",
+    "Errors",
+    "Information",
+    "Reference",
+    "Selection",
+    "candidate_grid",
+    "criterion_values",
+    "design",
+    "design_dataset",
+    "duration_s",
+    "fill",
+    "manifest",
+    "max_correlation",
+    "predicted_errors",
+    "prior_draws",
+    "protocol_of",
+    "random_candidates",
+    "reference_design",
+    "relative",
+    "screening_budget",
+    "select",
+    "simulated_forces",
+    "trial_ids",
+    "trial_information",
+]
 
 #: The criteria :func:`select` knows.
 CRITERIA = ("D", "A", "se")
@@ -82,265 +121,12 @@ RIDGE = 1e-6
 #: diagonal element of a trial's information differed from that at 0.1 ms by at most 1.4 %
 #: (docs/design.md, "Two time steps").
 SCREEN_DT = 5e-4
-#: Recording after stimulation ends (s), as the paper's protocols.
-RELAXATION_S = 0.1
-
-
-# --- protocols from their manifest objects ---------------------------------------------------
-
-
-def _gate(t, on: float, off: float) -> np.ndarray:
-    eps = 1e-9
-    return ((t >= on - eps) & (t < off - eps)).astype(float)
-
-
-def _grid(t_end: float, sample_dt: float) -> np.ndarray:
-    return np.arange(round(t_end / sample_dt) + 1) * sample_dt
-
-
-def protocol_of(spec: Mapping[str, Any], *, sample_dt: float = SAMPLE_DT) -> Protocol:
-    """The :class:`~muscle_jax.protocols.Protocol` a manifest protocol object describes (lab
-    units: s, mm, mm/s, Hz), sampled every ``sample_dt`` s from 0 to its ``t_end_s``.
-
-    Kinds: ``"isometric"`` (``l_m_mm``); ``"isokinetic"`` (one ramp: ``l_m_start_mm``,
-    ``start_s``, ``velocity_mm_s``, ``duration_s``); ``"ramp_sequence"`` (``l_m_start_mm`` and
-    ``ramps``, a list of ``{start_s, velocity_mm_s, duration_s}``); ``"sinusoid"``
-    (``l_m_mm + amplitude_mm sin(2 pi frequency_Hz (t - start_s))`` for ``cycles`` whole
-    cycles); all with the stimulation gate on ``[stim_on_s, stim_off_s)``. ``"work_loop"``: the
-    fields of :class:`muscle_jax.pulse_protocols.WorkLoop` and ``l_m_mean_mm``.
-    """
-    kind = spec.get("kind")
-    if kind == "work_loop":
-        fields = {f.name for f in dataclasses.fields(WorkLoop)} - {"l_m_mean"}
-        loop = WorkLoop(
-            **{k: v for k, v in spec.items() if k in fields}, l_m_mean=spec["l_m_mean_mm"]
-        )
-        return work_loop(loop, sample_dt=sample_dt)
-    t_end = spec.get("t_end_s", spec.get("stim_off_s", 0.0) + RELAXATION_S)
-    t = _grid(t_end, sample_dt)
-    if kind == "isometric":
-        l_m = np.full_like(t, spec["l_m_mm"])
-    elif kind in ("isokinetic", "ramp_sequence"):
-        ramps = spec["ramps"] if kind == "ramp_sequence" else [spec]
-        l_m = np.full_like(t, spec["l_m_start_mm"])
-        for r in ramps:
-            l_m += r["velocity_mm_s"] * np.clip(t - r["start_s"], 0.0, r["duration_s"])
-    elif kind == "sinusoid":
-        f, start = spec["frequency_Hz"], spec["start_s"]
-        phase = np.clip(f * (t - start), 0.0, spec["cycles"])
-        l_m = spec["l_m_mm"] + spec["amplitude_mm"] * np.sin(2 * np.pi * phase)
-    else:
-        raise MuscleJaxError(f"unknown protocol kind {kind!r} in a design")
-    return Protocol(t, l_m, _gate(t, spec["stim_on_s"], spec["stim_off_s"]), sample_dt)
-
-
-def _isokinetic(l0, velocity, amplitude, *, start, after, stim_on) -> dict[str, Any]:
-    duration = amplitude / abs(velocity)
-    off = start + duration + after
-    return {
-        "kind": "isokinetic",
-        "velocity_mm_s": float(velocity),
-        "duration_s": float(duration),
-        "amplitude_mm": float(amplitude),
-        "start_s": float(start),
-        "after_s": float(after),
-        "stim_on_s": float(stim_on),
-        "stim_off_s": float(off),
-        "l_m_start_mm": float(l0 - 0.5 * velocity * duration),
-        "t_end_s": float(off + RELAXATION_S),
-    }
-
-
-def _sequence(l0, first, second, amplitude, hold, after) -> dict[str, Any]:
-    """Two ramps of ``amplitude`` mm (velocities ``first``, ``second`` mm/s, opposite signs)
-    with ``hold`` s between them, centred on ``l0``."""
-    start, d1, d2 = 0.1, amplitude / abs(first), amplitude / abs(second)
-    ramps = [
-        {"start_s": start, "velocity_mm_s": float(first), "duration_s": float(d1)},
-        {"start_s": start + d1 + hold, "velocity_mm_s": float(second), "duration_s": float(d2)},
-    ]
-    off = start + d1 + hold + d2 + after
-    return {
-        "kind": "ramp_sequence",
-        "l_m_start_mm": float(l0 - 0.5 * math.copysign(amplitude, first)),
-        "ramps": ramps,
-        "hold_s": float(hold),
-        "after_s": float(after),
-        "stim_on_s": 0.05,
-        "stim_off_s": float(off),
-        "t_end_s": float(off + RELAXATION_S),
-    }
-
-
-def _sinusoid(l0, frequency, amplitude, duration) -> dict[str, Any]:
-    cycles = max(1, round(frequency * duration))
-    start = 0.15
-    off = start + cycles / frequency + 0.05
-    return {
-        "kind": "sinusoid",
-        "l_m_mm": float(l0),
-        "frequency_Hz": float(frequency),
-        "amplitude_mm": float(amplitude),
-        "cycles": int(cycles),
-        "start_s": start,
-        "stim_on_s": 0.05,
-        "stim_off_s": float(off),
-        "t_end_s": float(off + RELAXATION_S),
-    }
-
-
-def _work_loop(l0, frequency, amplitude, phase, pulses) -> dict[str, Any]:
-    return {
-        "kind": "work_loop",
-        "frequency_Hz": float(frequency),
-        "amplitude_mm": float(amplitude),
-        "cycles": 2,
-        "phase": float(phase),
-        "pulses_per_cycle": int(pulses),
-        "pulse_rate_Hz": 300.0,
-        "pulse_width_ms": 0.5,
-        "rest_before_s": 0.1,
-        "rest_after_s": 0.1,
-        "l_m_mean_mm": float(l0),
-    }
-
-
-def _isometric(l_m, duration) -> dict[str, Any]:
-    off = 0.05 + duration
-    return {
-        "kind": "isometric",
-        "l_m_mm": float(l_m),
-        "stim_on_s": 0.05,
-        "stim_off_s": float(off),
-        "t_end_s": float(off + RELAXATION_S),
-    }
-
-
-#: The candidate space (lab units), each axis the values of the regular grid and the range
-#: that random candidates are drawn from (log-uniform for the positive axes marked so).
-SPEEDS_MM_S = (4.0, 8.0, 15.0, 27.0, 40.0, 60.0, 100.0, 150.0, 250.0, 400.0)
-AMPLITUDES_MM = (0.5, 1.0, 2.0, 4.0, 6.0)
-CENTRE_OFFSETS_MM = (-2.0, 0.0, 2.0)
-AFTER_S = (0.05, 0.2, 0.6)
-LEADS_S = (0.05, 0.15)
-SINE_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 35.0, 50.0, 75.0, 100.0, 150.0, 200.0)
-SINE_MM = (0.05, 0.1, 0.25, 0.5)
-LOOP_HZ = (2.0, 4.0, 6.0, 8.0, 12.0)
-#: Ramps shorter than this (s) are not offered: a few samples of the 1 kHz recording.
-MIN_RAMP_S = 0.002
-
-
-def candidate_grid(muscle: Muscle) -> list[dict[str, Any]]:
-    """The regular grid of candidate protocols around the optimum MTC length of ``muscle``
-    (:func:`protocol_of` describes each kind):
-
-    - single ramps (shortening and stretch) at :data:`SPEEDS_MM_S` over :data:`AMPLITUDES_MM`
-      (steps down to :data:`MIN_RAMP_S`), centred :data:`CENTRE_OFFSETS_MM` from the optimum,
-      after-periods :data:`AFTER_S`, stimulation from :data:`LEADS_S` before the ramp;
-    - stretch-shortening and shortening-stretch sequences, holds 0, 50 and 200 ms;
-    - small sinusoids at :data:`SINE_HZ` (1-200 Hz) of :data:`SINE_MM` during a tetanus;
-    - work loops at :data:`LOOP_HZ`, phases 0-0.875, 2-8 pulses a cycle;
-    - isometric contractions at nine lengths, stimulated 0.2, 0.6 or 1.1 s.
-    """
-    l_opt = float(optimum_mtc_length(muscle))
-    out: list[dict[str, Any]] = []
-    for speed, sign, amp, off, after, lead in itertools.product(
-        SPEEDS_MM_S, (-1.0, 1.0), AMPLITUDES_MM, CENTRE_OFFSETS_MM, AFTER_S, LEADS_S
-    ):
-        if MIN_RAMP_S <= amp / speed <= 0.5:
-            spec = _isokinetic(
-                l_opt + off, sign * speed, amp, start=0.05 + lead, after=after, stim_on=0.05
-            )
-            out.append(spec)
-    for v1, v2, amp, hold, after in itertools.product(
-        (8.0, 27.0, 60.0, 150.0),
-        (8.0, 27.0, 60.0, 150.0),
-        (1.0, 2.0, 4.0),
-        (0.0, 0.05, 0.2),
-        (0.05, 0.3),
-    ):
-        out.append(_sequence(l_opt, v1, -v2, amp, hold, after))
-        out.append(_sequence(l_opt, -v1, v2, amp, hold, after))
-    for f, amp, off, duration in itertools.product(SINE_HZ, SINE_MM, CENTRE_OFFSETS_MM, (0.2, 0.6)):
-        out.append(_sinusoid(l_opt + off, f, amp, duration))
-    for f, amp, phase, pulses in itertools.product(
-        LOOP_HZ, (0.5, 1.0, 2.0), np.arange(8) / 8, (2, 4, 8)
-    ):
-        out.append(_work_loop(l_opt, f, amp, phase, pulses))
-    for off, duration in itertools.product(np.linspace(-4.0, 4.0, 9), (0.2, 0.6, 1.1)):
-        out.append(_isometric(l_opt + off, duration))
-    return out
-
-
-def random_candidates(muscle: Muscle, n: int, *, seed: int = 0) -> list[dict[str, Any]]:
-    """``n`` candidates drawn from the ranges of :func:`candidate_grid` (speeds, amplitudes,
-    frequencies log-uniform; the rest uniform): 60 % single ramps, 15 % sequences, 15 %
-    sinusoids, 10 % work loops."""
-    rng = np.random.default_rng(seed)
-    l_opt = float(optimum_mtc_length(muscle))
-
-    def log_uniform(lo, hi):
-        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
-
-    out: list[dict[str, Any]] = []
-    while len(out) < n:
-        u = rng.uniform()
-        if u < 0.6:
-            speed = log_uniform(SPEEDS_MM_S[0], SPEEDS_MM_S[-1])
-            amp = log_uniform(AMPLITUDES_MM[0], AMPLITUDES_MM[-1])
-            if not MIN_RAMP_S <= amp / speed <= 0.5:
-                continue
-            out.append(
-                _isokinetic(
-                    l_opt + rng.uniform(-2.0, 2.0),
-                    rng.choice((-1.0, 1.0)) * speed,
-                    amp,
-                    start=0.05 + rng.uniform(*LEADS_S),
-                    after=rng.uniform(AFTER_S[0], AFTER_S[-1]),
-                    stim_on=0.05,
-                )
-            )
-        elif u < 0.75:
-            sign = rng.choice((-1.0, 1.0))
-            out.append(
-                _sequence(
-                    l_opt,
-                    sign * log_uniform(8.0, 150.0),
-                    -sign * log_uniform(8.0, 150.0),
-                    rng.uniform(1.0, 4.0),
-                    rng.uniform(0.0, 0.2),
-                    rng.uniform(0.05, 0.3),
-                )
-            )
-        elif u < 0.9:
-            out.append(
-                _sinusoid(
-                    l_opt + rng.uniform(-2.0, 2.0),
-                    log_uniform(SINE_HZ[0], SINE_HZ[-1]),
-                    log_uniform(SINE_MM[0], SINE_MM[-1]),
-                    rng.uniform(0.2, 0.6),
-                )
-            )
-        else:
-            out.append(
-                _work_loop(
-                    l_opt,
-                    rng.uniform(LOOP_HZ[0], LOOP_HZ[-1]),
-                    rng.uniform(0.5, 2.0),
-                    rng.uniform(0.0, 0.95),
-                    int(rng.integers(2, 9)),
-                )
-            )
-    return out
-
-
-def duration_s(spec: Mapping[str, Any]) -> float:
-    """The recording time of a protocol object (s)."""
-    if spec.get("kind") == "work_loop":
-        return spec["rest_before_s"] + spec["cycles"] / spec["frequency_Hz"] + spec["rest_after_s"]
-    return float(spec["t_end_s"])
-
-
+#: Memory a candidate's protocol object takes (bytes): 545 measured (``tracemalloc``, 2000
+#: random candidates).
+SPEC_BYTES = 600
+#: Memory per sample of a candidate's traces (time, length, stimulation as float64: 24.7 bytes
+#: measured the same way).
+TRACE_BYTES = 25
 # --- Fisher information ------------------------------------------------------------------------
 
 
@@ -391,18 +177,75 @@ def _buckets(lengths: Sequence[int], *, one: bool = False) -> dict[int, list[int
     samples at or above each length (or, with ``one``, above the longest), so that candidate sets
     of any size share a few compiled shapes (each compile of the information takes tens of
     seconds, more than the padding costs)."""
-    ladder = [110 * 2**k + 1 for k in range(1, 40)]
     groups: dict[int, list[int]] = {}
     top = max(lengths)
     for i, n in enumerate(lengths):
-        groups.setdefault(next(L for L in ladder if (top if one else n) <= L), []).append(i)
+        groups.setdefault(_rung(top if one else n), []).append(i)
     return dict(sorted(groups.items()))
+
+
+def _rung(n: int) -> int:
+    """The first rung of the ladder ``110 * 2**k + 1`` (``k >= 1``) at or above ``n`` samples."""
+    return next(L for L in (110 * 2**k + 1 for k in itertools.count(1)) if n <= L)
 
 
 def _chunk(n: int, chunk: int) -> int:
     """Trials per compiled call for a group of ``n``: ``chunk``, or the power of two at or
     above ``n`` where that is smaller (fewer distinct shapes to compile)."""
     return min(chunk, 1 << max(n - 1, 0).bit_length())
+
+
+def screening_budget(
+    candidates: int | Sequence[Mapping[str, Any]],
+    free: int,
+    *,
+    draws: int = 1,
+    dt: float = DEFAULT_DT,
+    screen_dt: float | None = SCREEN_DT,
+    chunk: int = CHUNK,
+) -> Budget:
+    """The :class:`~muscle_jax.budget.Budget` of :func:`design`'s screening pass: every
+    candidate simulated in forward mode with ``free`` tangents at ``max(screen_dt, dt)`` (or
+    ``dt``), padded to its rung of the ladder and its group filled to whole chunks as
+    :func:`trial_information` runs them, once per point (``draws`` of a prior, or 1).
+
+    ``candidates``: the protocol objects, or their number before they are drawn from the space of
+    :mod:`fitting.design_space` (each counted at the rung of its longest recording,
+    :data:`~fitting.design_space.LONGEST_S`). CE steps: the padded samples of all the calls times
+    the steps per sample. Memory: the largest call's traces (force and its tangents, and the
+    primal force each tangent carries: ``1 + 2 free`` fields), the candidates' protocol objects and
+    traces (:data:`SPEC_BYTES` each, :data:`TRACE_BYTES` per sample) and their information
+    matrices (``draws x candidates x free**2`` floats, twice: natural and relative units).
+    """
+    if isinstance(candidates, int):
+        n, lengths = candidates, None
+    else:
+        lengths = [sample_count(duration_s(s)) for s in candidates]
+        n = len(lengths)
+    if n < 1:
+        raise MuscleJaxError("no candidates to screen")
+    if lengths is None:
+        top = _rung(sample_count(LONGEST_S))
+        size = _chunk(n, chunk)
+        padded, widest, held = -(-n // size) * size * top, size * top, n * sample_count(LONGEST_S)
+    else:
+        padded = widest = 0
+        for rung, group in _buckets(lengths).items():
+            size = _chunk(len(group), chunk)
+            padded += -(-len(group) // size) * size * rung
+            widest = max(widest, size * rung)
+        held = sum(lengths)
+    step = dt if screen_dt is None else max(screen_dt, dt)
+    one = estimate(
+        "", contractions=1, samples=widest, sample_dt=SAMPLE_DT, dt=step, fields=1 + 2 * free
+    )
+    memory = one.memory_bytes + n * SPEC_BYTES + held * TRACE_BYTES + 2 * draws * n * free**2 * 8
+    what = f"design: screening {n:,} candidates" + (
+        f" at {draws:,} prior draws" if draws > 1 else ""
+    )
+    return Budget(
+        what, draws * n, draws * padded, one.substeps, draws * padded * one.substeps, memory
+    )
 
 
 class Information(NamedTuple):
@@ -965,52 +808,3 @@ def fill(
         provenance=f"SIMULATED by the {model.upper()} model of muscle_jax, noise SD {noise_N} N",
         protocols=protocols,
     )
-
-
-class Check(NamedTuple):
-    """Realised against predicted standard errors: the SD over repeated fits to noisy simulated
-    data of each constant (its units), the fitted values ``(repeats, p)``, and how many fits
-    converged."""
-
-    stderr: dict[str, float]
-    estimates: np.ndarray
-    converged: int
-
-
-def check(
-    model: str,
-    params: Params,
-    protocols: Sequence[Protocol],
-    free: Sequence[str],
-    *,
-    repeats: int,
-    noise_N: float = DEFAULT_NOISE_N,
-    seed: int = 0,
-    dt: float = DEFAULT_DT,
-    steps: int = 30,
-) -> Check:
-    """Simulate ``protocols`` at ``params``, add noise of SD ``noise_N`` (N) ``repeats`` times
-    (seeded), fit ``free`` to each from ``params`` (Levenberg-Marquardt, :func:`fitting.fit`)
-    and return the SD of the estimates (``ddof = 1``): the realised standard errors that the
-    predicted ones claim."""
-    if repeats < 2:
-        raise MuscleJaxError(f"a check needs at least 2 repeats, got {repeats}")
-    free = tuple(free)
-    clean = simulated_forces(model, params, protocols, dt=dt)
-    rng = np.random.default_rng(seed)
-    specs = [{"kind": "recorded"}] * len(protocols)
-    ids = [f"t{i:03d}" for i in range(len(protocols))]
-    estimates, converged = [], 0
-    for _ in range(repeats):
-        noisy = [F + rng.normal(0.0, noise_N, F.shape) for F in clean]
-        data = design_dataset(
-            specs, noisy, muscle="check", provenance="check", ids=ids, protocols=protocols
-        )
-        result = fit(
-            model, params, make_batches(data, params), free, optimizer="lm", steps=steps, dt=dt
-        )
-        estimates.append([result.values[n] for n in free])
-        converged += bool(result.converged)
-    E = np.asarray(estimates)
-    sd = np.std(E, axis=0, ddof=1)
-    return Check({n: float(s) for n, s in zip(free, sd, strict=True)}, E, converged)

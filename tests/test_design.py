@@ -13,6 +13,8 @@ import pytest
 
 import muscle_jax as mj
 from fitting import design as fd
+from fitting.design_check import check
+from fitting.design_space import LONGEST_S, SHORTEST_S, _isokinetic, most_design_samples
 from fitting.loss import make_batches
 from fitting.uncertainty import gauss_newton
 from muscle_jax.elements import optimum_mtc_length
@@ -24,7 +26,7 @@ NOISE = 0.02
 
 
 def _ramp(l0, velocity, amplitude, after=0.05):
-    spec = fd._isokinetic(l0, velocity, amplitude, start=0.06, after=after, stim_on=0.02)
+    spec = _isokinetic(l0, velocity, amplitude, start=0.06, after=after, stim_on=0.02)
     spec["t_end_s"] = spec["stim_off_s"] + 0.02
     return spec
 
@@ -51,7 +53,7 @@ def test_protocol_of_matches_the_isokinetic_ramp(setting):
     ramp = mj.Ramp(-27.0, duration=0.1, start=0.1, after=0.05)
     expected = mj.isokinetic(ramp, muscle=params.muscle)
     l0 = float(optimum_mtc_length(params.muscle))
-    got = fd.protocol_of(fd._isokinetic(l0, -27.0, 2.7, start=0.1, after=0.05, stim_on=0.05))
+    got = fd.protocol_of(_isokinetic(l0, -27.0, 2.7, start=0.1, after=0.05, stim_on=0.05))
     np.testing.assert_allclose(got.time, expected.time, atol=1e-12)
     np.testing.assert_allclose(got.l_m, expected.l_m, atol=1e-9)
     np.testing.assert_array_equal(got.stimulation, expected.stimulation)
@@ -186,7 +188,7 @@ def test_check_realises_the_predicted_stderr(setting):
     params, _, protocols, info = setting
     chosen = protocols[:3]
     predicted = fd.predicted_errors(info.per_trial[:3].sum(axis=0), NAMES)
-    result = fd.check("mh", params, chosen, NAMES, repeats=24, noise_N=NOISE, seed=5, dt=DT)
+    result = check("mh", params, chosen, NAMES, repeats=24, noise_N=NOISE, seed=5, dt=DT)
     assert result.converged == 24
     # The SD of 24 Gaussian draws lies within 35 % of the true SD with probability 0.984
     # (chi-squared, 23 degrees of freedom); the seed is fixed.
@@ -243,4 +245,85 @@ def test_cli_refuses_a_device_as_its_noise_or_prior_file(tmp_path, capsys, optio
     assert main(["design", "--model", "mh", option, "/dev/zero", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "/dev/zero" in err[0] and "not a file" in err[0]
+    assert not out.exists()
+
+
+def test_screening_budget_counts_the_samples_the_screening_simulates(setting, monkeypatch):
+    params = setting[0]
+    specs = fd.random_candidates(params.muscle, 40, seed=2)
+    simulated = []
+
+    def record(theta, params, batch, *, model, names, dt, mesh):
+        n, samples = np.shape(batch.protocols.l_m)
+        simulated.append(n * samples)
+        return np.zeros((n, len(names), len(names))), np.zeros(n, int)
+
+    monkeypatch.setattr(fd, "_information", record)
+    protocols = [fd.protocol_of(s) for s in specs]
+    fd.trial_information("mh", params, protocols, NAMES, dt=fd.SCREEN_DT, chunk=16)
+    budget = fd.screening_budget(specs, len(NAMES), draws=3, chunk=16)
+    assert budget.samples == 3 * sum(simulated)
+    assert budget.ce_steps == 3 * sum(simulated) * round(1e-3 / fd.SCREEN_DT)
+    # Counted before drawing, each candidate at the longest rung: never less.
+    assert fd.screening_budget(40, len(NAMES), chunk=16).samples >= sum(simulated)
+
+
+def test_the_longest_and_shortest_recording_bound_every_candidate(setting):
+    params = setting[0]
+    specs = fd.candidate_grid(params.muscle) + fd.random_candidates(params.muscle, 3000, seed=4)
+    durations = [fd.duration_s(s) for s in specs]
+    assert max(durations) <= LONGEST_S + 1e-9 and min(durations) >= SHORTEST_S - 1e-9
+    longest = max(len(fd.protocol_of(s).time) for s in specs)
+    assert most_design_samples(len(specs), trials=3) == 3 * longest
+    # A recording-time budget: the most samples any choice of candidates within it can have.
+    budget = 2.0
+    shortest = sorted(specs, key=fd.duration_s)
+    picked, spent = [], 0.0
+    for s in shortest:
+        if spent + fd.duration_s(s) <= budget:
+            picked.append(s)
+            spent += fd.duration_s(s)
+    assert sum(len(fd.protocol_of(s).time) for s in picked) <= most_design_samples(
+        len(specs), seconds=budget
+    )
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [
+        (
+            ["--candidates", "100000000"],
+            "design: screening 100,000,000 candidates: 176,100,000,000 samples x 2 CE steps per "
+            "sample = 352,200,000,000 CE steps, over the limit of 50,000,000; raise it with "
+            "--max-steps N",
+        ),
+        (
+            ["--candidates", "100000000", "--max-steps", "1000000000000"],
+            "design: screening 100,000,000 candidates: about 4.34e+03 GB of memory for 100,000,000 "
+            "contractions of 176,100,000,000 samples in all, over the limit of",
+        ),
+        (
+            ["--check", "100000"],
+            "design --check 100,000: 100,000 fits of each of 2 designs: 3,177,800,000 samples x "
+            "10 CE steps per sample = 31,778,000,000 CE steps, over the limit of 50,000,000; "
+            "raise it with --max-steps N",
+        ),
+    ],
+    ids=["candidates", "candidates-memory", "check"],
+)
+def test_cli_refuses_a_huge_search_or_check_before_drawing_a_candidate(
+    tmp_path, capsys, monkeypatch, extra, expected
+):
+    from muscle_jax.cli import design as command
+    from muscle_jax.cli import main
+
+    def never(*args, **kwargs):
+        raise AssertionError("reached past the limits")
+
+    monkeypatch.setattr(command, "random_candidates", never)
+    monkeypatch.setattr(command, "design", never)
+    out = tmp_path / "out"
+    assert main(["design", "--model", "mh", *extra, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"muscle-jax: error: {expected}")
     assert not out.exists()

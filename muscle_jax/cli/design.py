@@ -12,17 +12,18 @@ from pathlib import Path
 import numpy as np
 
 from fitting.design import (
-    CHUNK,
     CRITERIA,
     DEFAULT_NOISE_N,
-    check,
+    candidate_grid,
     design,
     manifest,
     max_correlation,
     random_candidates,
     reference_design,
+    screening_budget,
 )
-from muscle_jax.budget import estimate
+from fitting.design_check import check, check_budget
+from fitting.design_space import most_design_samples
 from muscle_jax.cli.options import (
     REFERENCE_DATA,
     UsageError,
@@ -42,13 +43,10 @@ from muscle_jax.datasets import load_dataset
 from muscle_jax.files import read_input_bytes, write_text_atomic
 from muscle_jax.params import MAX_FILE_BYTES
 from muscle_jax.plotting import plot_design, save_figure
-from muscle_jax.protocols import SAMPLE_DT
 from muscle_jax.simulate import DEFAULT_DT
 
 #: The files the command writes into its output folder.
 RESULT_FILES = ("design.json", "manifest.json", "design.png")
-#: Samples of the longest rung a candidate of the space is padded to (1.76 s at 1 kHz).
-LONGEST_SAMPLES = 1761
 #: The constants of interest when ``--free`` is not given.
 DEFAULT_FREE = {
     "h": ("fv_k", "fv_vmax", "fv_c_ec", "fv_b_ec"),
@@ -179,29 +177,31 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{name} must be at least 1, got {value}")
     if args.check is not None and args.check < 2:
         raise UsageError("--check needs at least 2 fits to give a standard deviation")
-    if args.seconds is not None and not args.seconds > 0:
-        raise UsageError(f"--seconds must be positive, got {args.seconds}")
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UsageError(f"--seconds must be a positive number of seconds, got {args.seconds}")
     if args.candidates is not None and args.candidates < 1:
         raise UsageError(f"--candidates must be at least 1, got {args.candidates}")
+    if args.draws < 1:
+        raise UsageError(f"--draws must be at least 1, got {args.draws}")
     noise = noise_level(args.noise)
     prior = _prior(args.prior)
-    # One compiled call of the screening pass: CHUNK candidates padded to the longest rung.
-    check_request(
-        args,
-        estimate(
-            f"design: a batch of {CHUNK} candidates",
-            contractions=CHUNK,
-            samples=CHUNK * LONGEST_SAMPLES,
-            sample_dt=SAMPLE_DT,
-            dt=args.dt,
-            fields=1 + 2 * len(free),
-        ),
-    )
+    # The whole screening pass (every candidate, at every prior draw) is checked against the
+    # limits before any candidate is drawn, and so is one pass of --check's fits. The grid's
+    # lengths do not depend on the muscle; design() builds it again for the reference's.
+    screened = candidate_grid(params.muscle) if args.candidates is None else args.candidates
+    draws = args.draws if prior is not None else 1
+    check_request(args, screening_budget(screened, len(free), draws=draws, dt=args.dt))
     data_dir = args.data if args.data is not None else REFERENCE_DATA
     dataset = load_dataset(data_dir)
     reference = reference_design(dataset, params.muscle, args.subject)
     params = params._replace(muscle=reference.muscle)
     trials = args.trials if args.trials is not None or args.seconds else len(reference.specs)
+    if args.check is not None:
+        count = screened if isinstance(screened, int) else len(screened)
+        most = most_design_samples(count, trials=trials, seconds=args.seconds)
+        recorded = sum(len(p.time) for p in reference.protocols)
+        designs = [(min(trials or count, count), most), (len(reference.protocols), recorded)]
+        check_request(args, check_budget(args.check, designs, len(free), dt=args.dt))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     candidates = (
         None
