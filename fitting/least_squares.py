@@ -12,6 +12,24 @@ included), and stops when both ``z`` and ``r`` change little over an accepted st
 
     max_i |dz_i| < atol + rtol |z_i|   and   max_k |dr_k| < atol + rtol |r_k|
 
+That test needs an accepted step, and near the minimum of a fit to noisy data none may come: the
+loss is only piecewise smooth (the force balance's bounded Newton iterations), so a trial point
+whose predicted reduction is below that roughness (about 1e-11 of the loss) is rejected as often
+as not, and the start gives up after :data:`MAX_REJECTIONS` of them at a point that is the
+minimum for all the loss can tell. So the fit also stops where the full Gauss-Newton step from the
+last accepted point would lower the loss by less than ``ftol`` of itself (MINPACK's ``ftol``
+test, on the predicted reduction)::
+
+    decrement = |Q^T r|^2 / |r|^2 < ftol,      J = Q R   (the reduced QR factorisation)
+
+``|Q^T r|^2`` is the reduction ``r^T J (J^T J)^-1 J^T r`` of the sum of squares that the step
+``dz = -(J^T J)^-1 J^T r`` predicts (for a rank-deficient ``J``, ``Q`` spans more than its
+columns, so the test is if anything harder to pass). With ``n`` residuals of SD ``s`` it says
+the point is ``sqrt(n ftol)`` standard errors (``s^2 (J^T J)^-1``) or less from the linearised
+minimum: 0.0013 for 18,000 samples at the default ``ftol`` = 1e-10. A fit whose residuals vanish
+at the minimum (noise-free data) does not pass it (``r`` lies in the span of ``J`` there) and
+stops by the step test.
+
 ``J`` is formed once per trial point by forward-mode differentiation (one pass through the
 contractions carrying one tangent per free constant) and kept as a matrix, so that the solver's
 linear solves and predicted reductions are products with it rather than further passes through
@@ -56,10 +74,13 @@ class LMState(NamedTuple):
     Attributes:
       solver: the array leaves of optimistix's solver state, in its own order.
       terminated: optimistix's stopping test held at the last accepted step.
+      decrement: the relative reduction of the loss a full Gauss-Newton step from the last
+        accepted point predicts (module docstring; ``inf`` before the first evaluation).
     """
 
     solver: list[Any]
     terminated: Any
+    decrement: Any
 
 
 class LMStep(NamedTuple):
@@ -88,7 +109,7 @@ def lm_init(Z, *, params, batches, model, transform: Transform, dt, mesh=None) -
     scales = jnp.asarray(transform.scales, float)
     static = _static(model, transform, dt, mesh)
     leaves = _compiled_init(jnp.asarray(Z), scales, params, anonymous(batches), **static)
-    return LMState(leaves, jnp.zeros(Z.shape[0], bool))
+    return LMState(leaves, jnp.zeros(Z.shape[0], bool), jnp.full(Z.shape[0], jnp.inf))
 
 
 def lm_step(
@@ -111,6 +132,7 @@ def lm_step(
         jnp.asarray(Z),
         list(state.solver),
         state.terminated,
+        state.decrement,
         jnp.asarray(active, bool),
         jnp.asarray(transform.scales, float),
         jnp.asarray(tol, float),
@@ -118,8 +140,8 @@ def lm_step(
         anonymous(batches),
         **_static(model, transform, dt, mesh),
     )
-    Z_new, leaves, terminated, f, g, rejections, ok = out
-    return LMStep(Z_new, LMState(leaves, terminated), f, g, rejections, ok)
+    Z_new, leaves, terminated, decrement, f, g, rejections, ok = out
+    return LMStep(Z_new, LMState(leaves, terminated, decrement), f, g, rejections, ok)
 
 
 def _static(model, transform: Transform, dt, mesh) -> dict[str, Any]:
@@ -185,10 +207,13 @@ def _compiled_init(Z, scales, params, batches, **static):
 
 
 @partial(jax.jit, static_argnames=_STATIC)
-def _compiled_step(Z, leaves, terminated, active, scales, tol, params, batches, **static):
-    """``solver.step`` and ``solver.terminate`` of every start. The loss, its gradient and the
-    rejections are read from the Gauss-Newton state's ``f_info`` (residuals and Jacobian at the
-    last accepted point) and ``num_steps_since_acceptance``, fields of optimistix 0.1."""
+def _compiled_step(
+    Z, leaves, terminated, decrement, active, scales, tol, params, batches, **static
+):
+    """``solver.step`` and ``solver.terminate`` of every start. The loss, its gradient, the
+    Gauss-Newton decrement (:func:`gauss_newton_decrement`) and the rejections are read from the
+    Gauss-Newton state's ``f_info`` (residuals and Jacobian at the last accepted point) and
+    ``num_steps_since_acceptance``, fields of optimistix 0.1."""
     solver, fn = _problem(scales, tol, params, batches, **static)
     total_weight = sum(jnp.sum(b.weights) for b in batches)
 
@@ -204,16 +229,33 @@ def _compiled_step(Z, leaves, terminated, active, scales, tol, params, batches, 
             z,
             jax.tree_util.tree_leaves(eqx.filter(state, eqx.is_array)),
             terminated,
+            gauss_newton_decrement(r, J),
             jnp.sum(r**2) / total_weight,
             2.0 * (J.T @ r) / total_weight,
             state.num_steps_since_acceptance,
             result == optx.RESULTS.successful,
         )
 
-    Z_new, new_leaves, new_terminated, *rest = jax.vmap(one)(Z, leaves)
+    Z_new, new_leaves, new_terminated, new_decrement, *rest = jax.vmap(one)(Z, leaves)
 
     def keep(new, old):
         return jnp.where(jnp.reshape(active, active.shape + (1,) * (new.ndim - 1)), new, old)
 
     kept = [keep(new, old) for new, old in zip(new_leaves, leaves, strict=True)]
-    return Z_new, kept, keep(new_terminated, terminated), *rest
+    return (
+        Z_new,
+        kept,
+        keep(new_terminated, terminated),
+        keep(new_decrement, decrement),
+        *rest,
+    )
+
+
+def gauss_newton_decrement(r, J):
+    """``|Q^T r|^2 / |r|^2`` with ``J = Q R`` (reduced QR): the fraction of the sum of squares
+    ``|r|^2`` that the full Gauss-Newton step ``-(J^T J)^-1 J^T r`` predicts to remove (module
+    docstring); 0 where ``r`` is zero."""
+    q, _ = jnp.linalg.qr(J)
+    total = jnp.sum(r**2)
+    projected = jnp.sum((q.T @ r) ** 2)
+    return jnp.where(total > 0, projected / jnp.where(total > 0, total, 1.0), 0.0)

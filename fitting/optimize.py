@@ -7,10 +7,12 @@ Stopping (L-BFGS, Adam): when the gradient norm (in the unconstrained variables)
 steps, or after ``steps`` steps. A trial step to a NaN or inf loss is halved until the loss is
 finite; a start for which no halving helps stops at its last good point (``converged`` false, with
 a message). Levenberg-Marquardt: when the gradient norm falls below ``gtol``, or optimistix's test
-holds with ``rtol = atol = sqrt(ftol)`` (:func:`fitting.least_squares.lm_tolerance`), or after
-``steps`` trial points; a NaN or inf loss rejects the trial point and shrinks the trust region,
-and a start with :data:`~fitting.least_squares.MAX_REJECTIONS` rejections in a row stops at its
-last good point. The loop state can be checkpointed after every step and resumed.
+holds with ``rtol = atol = sqrt(ftol)`` (:func:`fitting.least_squares.lm_tolerance`), or a full
+Gauss-Newton step would lower the loss by less than ``ftol`` of itself
+(:func:`fitting.least_squares.gauss_newton_decrement`), or after ``steps`` trial points; a NaN
+or inf loss rejects the trial point and shrinks the trust region, and a start with
+:data:`~fitting.least_squares.MAX_REJECTIONS` rejections in a row stops at its last good point.
+The loop state can be checkpointed after every step and resumed.
 """
 
 from __future__ import annotations
@@ -115,7 +117,8 @@ def fit(
         (:data:`START_SPREAD`, drawn with ``seed``); all run together, the best is kept.
       gtol: stop where the gradient norm in the unconstrained variables falls below it.
       ftol: stop where the loss changes by less than this fraction of itself over ``patience``
-        (3 unless given) successive steps; for ``"lm"``, the solver's ``rtol = atol = sqrt(ftol)``.
+        (3 unless given) successive steps; for ``"lm"``, the solver's ``rtol = atol = sqrt(ftol)``,
+        and where a full Gauss-Newton step would lower the loss by less than ``ftol`` of itself.
       progress: ``True`` for a progress bar on stderr, or a callable ``(step, best_loss)``.
       checkpoint: a file to which the optimiser state is written after every step (atomically).
       resume: continue from ``checkpoint`` if it holds a checkpoint of this same fit (the same
@@ -340,7 +343,7 @@ def _run(
             return out.f, out.g, out.state
 
         def advance(loop: Loop) -> Loop:
-            return _lm_step(loop, lm, gtol)
+            return _lm_step(loop, lm, gtol, ftol)
 
     else:
         value_and_grad = partial(_value_and_grad, **problem)
@@ -373,6 +376,7 @@ def _run(
         done = ~finite
         if optimizer == "lm":
             done |= np.asarray(state.terminated) | (np.linalg.norm(g, axis=1) < gtol)
+            done |= np.asarray(state.decrement) < ftol
         loop = Loop(
             n=0,
             Z=np.asarray(Z, dtype=float),
@@ -400,6 +404,7 @@ def _run(
     f = np.where(np.isfinite(loop.f), loop.f, np.inf)
     i = int(np.argmin(f))
     small_grad = np.linalg.norm(loop.g[i]) < gtol
+    stationary = optimizer == "lm" and bool(np.asarray(loop.state.decrement)[i] < ftol)
     if optimizer == "lm":
         stopped = bool(np.asarray(loop.state.terminated)[i])
         failure = (
@@ -411,6 +416,12 @@ def _run(
         failure = "the loss turned NaN or inf, or stopped decreasing, and no smaller step recovered"
     if small_grad or stopped:
         converged, message = True, "converged"
+    elif stationary:
+        converged = True
+        message = (
+            f"converged: a Gauss-Newton step would lower the loss by less than ftol = {ftol:g} "
+            "of itself"
+        )
     elif loop.failed[i]:
         converged = False
         message = f"stopped at step {loop.n}: {failure}; the best constants so far are kept"
@@ -419,11 +430,12 @@ def _run(
     return loop.Z[i], loop.history, [float(x) for x in f], converged, loop.n, message
 
 
-def _lm_step(loop: Loop, lm, gtol) -> Loop:
+def _lm_step(loop: Loop, lm, gtol, ftol) -> Loop:
     """One Levenberg-Marquardt trial point of every start that is not done. ``quiet`` counts the
     trial points rejected since the last accepted one; a start fails after
     :data:`~fitting.least_squares.MAX_REJECTIONS` of them or a failed linear solve, and stops when
-    optimistix's test holds or the gradient norm falls below ``gtol``."""
+    optimistix's test holds, the gradient norm falls below ``gtol`` or the Gauss-Newton decrement
+    below ``ftol``."""
     active = ~loop.done
     out = lm(loop.Z, loop.state, active)
     Z = np.where(active[:, None], np.asarray(out.Z), loop.Z)
@@ -434,7 +446,8 @@ def _lm_step(loop: Loop, lm, gtol) -> Loop:
     stuck = ~np.asarray(out.ok) | (rejections >= MAX_REJECTIONS)
     failed = loop.failed | (active & stuck)
     small_grad = np.linalg.norm(g, axis=1) < gtol
-    done = loop.done | failed | np.asarray(state.terminated) | small_grad
+    stationary = np.asarray(state.decrement) < ftol
+    done = loop.done | failed | np.asarray(state.terminated) | small_grad | stationary
     history = [*loop.history, float(np.min(np.where(np.isfinite(f), f, np.inf)))]
     return Loop(loop.n + 1, Z, f, g, done, rejections, failed, history, state)
 

@@ -21,6 +21,7 @@ import muscle_jax as mj
 from fitting import fit, make_batches, make_transform, weighted_loss
 from fitting import least_squares as lsq
 from fitting.optimize import START_SPREAD, _run
+from fitting.uncertainty import simulate_with_jacobian
 from muscle_jax import cli
 from muscle_jax.datasets import Dataset, Trial, write_dataset
 from muscle_jax.params import params_to_values, with_values
@@ -184,11 +185,11 @@ def test_the_step_cap_is_respected(noisy, noisy_fits):
 def test_a_resumed_fit_reaches_the_uninterrupted_result(noisy, tmp_path):
     start, batches = noisy
     whole = fit("mh", start, batches, FREE, optimizer="lm", steps=100, dt=DT)
-    assert whole.steps > 4
+    assert whole.steps > 3
     checkpoint = tmp_path / "fit.checkpoint"
 
     def interrupt(step, loss):
-        if step == 3:
+        if step == 2:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -197,7 +198,7 @@ def test_a_resumed_fit_reaches_the_uninterrupted_result(noisy, tmp_path):
             checkpoint=checkpoint, progress=interrupt,
         )  # fmt: skip
     with np.load(checkpoint) as data:
-        assert int(data["n"]) == 3
+        assert int(data["n"]) == 2
     resumed = fit(
         "mh", start, batches, FREE, optimizer="lm", steps=100, dt=DT,
         checkpoint=checkpoint, resume=True,
@@ -373,3 +374,35 @@ def test_a_sharded_fit_equals_the_unsharded_one(tmp_path, noisy, true):
     assert len(plain.loss_history) == 5
     np.testing.assert_allclose(out["history"], plain.loss_history, rtol=1e-12)
     np.testing.assert_allclose(out["values"], [plain.values[n] for n in FREE], rtol=1e-12)
+
+
+def test_the_gauss_newton_decrement_is_the_reduction_the_full_step_predicts():
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(60, 3))
+    r = rng.normal(size=60)
+    dz, *_ = np.linalg.lstsq(J, -r, rcond=None)
+    expected = np.sum((J @ dz) ** 2) / np.sum(r**2)
+    assert float(lsq.gauss_newton_decrement(r, J)) == pytest.approx(expected, rel=1e-12)
+    # A rank-deficient J (a column repeated): at least the reduction its span allows.
+    K = np.concatenate([J[:, :2], J[:, :1]], axis=1)
+    dz, *_ = np.linalg.lstsq(K, -r, rcond=None)
+    assert float(lsq.gauss_newton_decrement(r, K)) >= np.sum((K @ dz) ** 2) / np.sum(r**2) - 1e-12
+    assert float(lsq.gauss_newton_decrement(np.zeros(60), J)) == 0.0
+
+
+def test_a_noisy_fit_stops_where_no_step_can_lower_the_loss(noisy, noisy_fits):
+    """Near the minimum of a noisy fit the trial points' predicted reductions fall below the
+    loss's roughness and are rejected as often as not, so optimistix's test (which needs an
+    accepted step) may never hold; the fit stops by the Gauss-Newton decrement instead, and the
+    decrement computed here from the fit's own Jacobian confirms it."""
+    start, batches = noisy
+    result = noisy_fits["lm"]
+    assert result.converged and result.message.startswith("converged: a Gauss-Newton step")
+    theta = [result.values[n] for n in FREE]
+    _, r, J, _ = simulate_with_jacobian("mh", result.params, batches, FREE, theta, dt=DT)
+    r, J = np.asarray(r), np.asarray(J)
+    dz, *_ = np.linalg.lstsq(J, -r, rcond=None)
+    assert np.sum((J @ dz) ** 2) / np.sum(r**2) < 1e-10
+    # One trial point fewer, the test did not hold yet.
+    short = fit("mh", start, batches, FREE, optimizer="lm", steps=result.steps - 1, dt=DT)
+    assert not short.converged and short.loss > result.loss
