@@ -107,6 +107,7 @@ __all__ = [
     "simulated_forces",
     "trial_ids",
     "trial_information",
+    "validate_request",
 ]
 
 #: The criteria :func:`select` knows.
@@ -549,6 +550,46 @@ def _admissible(name: str, v: float) -> bool:
     return True
 
 
+def validate_request(
+    model: str,
+    params: Params,
+    free: Sequence[str],
+    criterion: str = "D",
+    targets: Sequence[str] | None = None,
+    prior: Mapping[str, tuple[float, float]] | None = None,
+) -> list[int] | None:
+    """Refuse a design request that cannot be made (:class:`~muscle_jax.errors.MuscleJaxError`,
+    one line): no free constant, one named twice or unknown to ``params``, an unknown
+    ``criterion``, ``"se"`` without ``targets`` among ``free``, a ``prior`` naming a constant that
+    is not free or with a mean or SD that is not finite or an SD below 0. Returns the indices of
+    the targets in ``free`` (``"se"``) or ``None``. :func:`design` calls it first; the command
+    calls it before anything is built."""
+    free = tuple(free)
+    if not free:
+        raise MuscleJaxError("name at least one constant to design for")
+    if len(set(free)) != len(free):
+        raise MuscleJaxError(f"a constant is named twice in {list(free)}")
+    known = params_to_values(params)
+    unknown = [n for n in free if n not in known]
+    if unknown:
+        raise MuscleJaxError(f"unknown constant(s) {unknown} for model {model!r}")
+    if criterion not in CRITERIA:
+        raise MuscleJaxError(f"unknown design criterion {criterion!r}; choose one of {CRITERIA}")
+    if prior is not None:
+        extra = [n for n in prior if n not in free]
+        if extra:
+            raise MuscleJaxError(f"the prior names constants that are not free: {extra}")
+        for name, (mean, sd) in prior.items():
+            if not (math.isfinite(mean) and math.isfinite(sd) and sd >= 0):
+                raise MuscleJaxError(f"prior of {name}: mean and SD must be finite, SD >= 0")
+    if criterion != "se":
+        return None
+    missing = [n for n in targets or () if n not in free]
+    if not targets or missing:
+        raise MuscleJaxError("criterion 'se' needs target constants among the free ones")
+    return [free.index(n) for n in targets]
+
+
 class DesignResult(NamedTuple):
     """A chosen design and the reference it is compared with (units: the constants' own;
     information per unit squared; ``gains``: the criterion's increase as each chosen trial is
@@ -605,30 +646,12 @@ def design(
     """
     t0 = time.perf_counter()
     free = tuple(free)
-    if not free:
-        raise MuscleJaxError("name at least one constant to design for")
-    if len(set(free)) != len(free):
-        raise MuscleJaxError(f"a constant is named twice in {list(free)}")
-    known = params_to_values(params)
-    unknown = [n for n in free if n not in known]
-    if unknown:
-        raise MuscleJaxError(f"unknown constant(s) {unknown} for model {model!r}")
-    if criterion not in CRITERIA:
-        raise MuscleJaxError(f"unknown design criterion {criterion!r}; choose one of {CRITERIA}")
-    target_idx = None
-    if criterion == "se":
-        missing = [n for n in targets or () if n not in free]
-        if not targets or missing:
-            raise MuscleJaxError("criterion 'se' needs target constants among the free ones")
-        target_idx = [free.index(n) for n in targets]
+    target_idx = validate_request(model, params, free, criterion, targets, prior)
     specs = [dict(s) for s in (candidate_grid(params.muscle) if candidates is None else candidates)]
     protocols = [protocol_of(s) for s in specs]
+    known = params_to_values(params)
     values = [known[n] for n in free]
     points = [params] if prior is None else prior_draws(params, prior, draws, seed=seed)
-    if prior is not None:
-        extra = [n for n in prior if n not in free]
-        if extra:
-            raise MuscleJaxError(f"the prior names constants that are not free: {extra}")
     screen = dt if screen_dt is None else max(screen_dt, dt)
     stack_, failed = [], np.zeros(len(specs), bool)
     for point in points:

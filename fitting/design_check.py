@@ -7,6 +7,7 @@ with probability 0.997 for ``K = 50`` (chi-squared, ``K - 1`` degrees of freedom
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -44,12 +45,17 @@ def check_budget(
 
 class Check(NamedTuple):
     """Realised against predicted standard errors: the SD over repeated fits to noisy simulated
-    data of each constant (its units), the fitted values ``(repeats, p)``, and how many fits
-    converged."""
+    data of each constant (its units), the fitted values ``(repeats, p)``, how many fits
+    converged, and each fit's trial points, the message it stopped with
+    (:attr:`fitting.FitResult.message`), whether it converged and its wall time (s)."""
 
     stderr: dict[str, float]
     estimates: np.ndarray
     converged: int
+    steps: list[int]
+    messages: list[str]
+    each_converged: list[bool]
+    seconds: list[float]
 
 
 def check(
@@ -65,9 +71,10 @@ def check(
     steps: int = 30,
 ) -> Check:
     """Simulate ``protocols`` at ``params``, add noise of SD ``noise_N`` (N) ``repeats`` times
-    (seeded), fit ``free`` to each from ``params`` (Levenberg-Marquardt, :func:`fitting.fit`)
-    and return the SD of the estimates (``ddof = 1``): the realised standard errors that the
-    predicted ones claim."""
+    (seeded), fit ``free`` to each from ``params`` (Levenberg-Marquardt, :func:`fitting.fit`, at
+    most ``steps`` trial points) and return the SD of the estimates (``ddof = 1``): the realised
+    standard errors that the predicted ones claim. Every fit after the first reuses the first's
+    compiled programs (the data are arguments of them)."""
     if repeats < 2:
         raise MuscleJaxError(f"a check needs at least 2 repeats, got {repeats}")
     free = tuple(free)
@@ -75,8 +82,9 @@ def check(
     rng = np.random.default_rng(seed)
     specs = [{"kind": "recorded"}] * len(protocols)
     ids = [f"t{i:03d}" for i in range(len(protocols))]
-    estimates, converged = [], 0
+    estimates, results, seconds = [], [], []
     for _ in range(repeats):
+        started = time.perf_counter()
         noisy = [F + rng.normal(0.0, noise_N, F.shape) for F in clean]
         data = design_dataset(
             specs, noisy, muscle="check", provenance="check", ids=ids, protocols=protocols
@@ -85,7 +93,16 @@ def check(
             model, params, make_batches(data, params), free, optimizer="lm", steps=steps, dt=dt
         )
         estimates.append([result.values[n] for n in free])
-        converged += bool(result.converged)
+        results.append(result)
+        seconds.append(time.perf_counter() - started)
     E = np.asarray(estimates)
     sd = np.std(E, axis=0, ddof=1)
-    return Check({n: float(s) for n, s in zip(free, sd, strict=True)}, E, converged)
+    return Check(
+        {n: float(s) for n, s in zip(free, sd, strict=True)},
+        E,
+        sum(bool(r.converged) for r in results),
+        [r.steps for r in results],
+        [r.message for r in results],
+        [bool(r.converged) for r in results],
+        seconds,
+    )

@@ -7,6 +7,7 @@ the compiled functions are shared through module-scoped fixtures.
 
 import itertools
 import json
+import os
 
 import numpy as np
 import pytest
@@ -189,7 +190,10 @@ def test_check_realises_the_predicted_stderr(setting):
     chosen = protocols[:3]
     predicted = fd.predicted_errors(info.per_trial[:3].sum(axis=0), NAMES)
     result = check("mh", params, chosen, NAMES, repeats=24, noise_N=NOISE, seed=5, dt=DT)
-    assert result.converged == 24
+    assert result.converged == 24 and all(result.each_converged)
+    assert len(result.steps) == len(result.messages) == len(result.seconds) == 24
+    assert all(1 <= n <= 30 for n in result.steps)
+    assert all(m.startswith("converged") for m in result.messages)
     # The SD of 24 Gaussian draws lies within 35 % of the true SD with probability 0.984
     # (chi-squared, 23 degrees of freedom); the seed is fixed.
     for name in NAMES:
@@ -214,11 +218,22 @@ def test_cli_prints_the_contract_and_writes_the_files(tmp_path, capsys):
     out = tmp_path / "design"
     argv = ["design", "--model", "mh", "--free", ",".join(NAMES), "--trials", "2"]
     argv += ["--candidates", "4", "--dt", str(DT), "--cores", "1", "--out", str(out), "--json"]
-    assert main([*argv, "--no-cache"]) == 0
+    assert main([*argv, "--check", "2", "--no-cache"]) == 0
     doc = json.loads(capsys.readouterr().out)
     keys = {"model", "free", "chosen", "predicted_stderr", "reference_stderr"}
     keys |= {"predicted_correlation", "reference_correlation", "seconds"}
+    keys |= {"realised_stderr", "realised_reference_stderr"}
     assert keys <= set(doc)
+    # Each fit of the check: its trial points, whether it converged and why it stopped.
+    for stops, converged in (("stops", "converged"), ("reference_stops", "reference_converged")):
+        fits = doc["check"][stops]
+        assert len(fits) == 2 and sum(f["converged"] for f in fits) == doc["check"][converged]
+        for f in fits:
+            assert 1 <= f["steps"] <= 30 and f["seconds"] > 0
+            assert f["message"].startswith("converged") == f["converged"]
+    for name in NAMES:
+        assert 0 < doc["realised_stderr"][name] < float("inf")
+        assert 0 < doc["realised_reference_stderr"][name] < float("inf")
     assert doc["free"] == list(NAMES) and len(doc["chosen"]) == 2
     assert json.loads((out / "design.json").read_text()) == doc
     manifest = json.loads((out / "manifest.json").read_text())
@@ -229,12 +244,102 @@ def test_cli_prints_the_contract_and_writes_the_files(tmp_path, capsys):
         assert 0 < doc["reference_stderr"][name] < float("inf")
 
 
-def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
+#: Refusals of ``muscle-jax design`` (docs/errors.md): the arguments after ``design --model mh``
+#: (``<tmp>``: the test's folder, which holds the files named) and the message.
+REFUSALS = {
+    "trials 0": (["--trials", "0"], "--trials must be at least 1, got 0"),
+    "check 0": (["--check", "0"], "--check must be at least 1, got 0"),
+    "check 1": (["--check", "1"], "--check needs at least 2 fits to give a standard deviation"),
+    "seconds 0": (["--seconds", "0"], "--seconds must be a positive number of seconds, got 0.0"),
+    "seconds inf": (
+        ["--seconds", "inf"],
+        "--seconds must be a positive number of seconds, got inf",
+    ),
+    "candidates 0": (["--candidates", "0"], "--candidates must be at least 1, got 0"),
+    "draws 0": (
+        ["--prior", "<tmp>/prior.json", "--draws", "0"],
+        "--draws must be at least 1, got 0",
+    ),
+    "noise 0": (["--noise", "0"], "--noise must be a positive SD in N, got 0"),
+    "noise no file": (
+        ["--noise", "<tmp>/none.json"],
+        "<tmp>/none.json: cannot read fit.json (No such file or directory)",
+    ),
+    "noise without rmse_N": (
+        ["--noise", "<tmp>/fit.json"],
+        "--noise <tmp>/fit.json: neither a number (N) nor a fit.json with rmse_N",
+    ),
+    "prior not mean and sd": (
+        ["--prior", "<tmp>/bad.json"],
+        '--prior <tmp>/bad.json: expected {"name": {"mean": M, "sd": S}, ...}',
+    ),
+    "prior no file": (
+        ["--prior", "<tmp>/none.json"],
+        "<tmp>/none.json: cannot read prior file (No such file or directory)",
+    ),
+    "prior FIFO": (
+        ["--prior", "<tmp>/fifo"],
+        "<tmp>/fifo: a FIFO (named pipe), not a file: a prior file must be a file",
+    ),
+    "prior of a fixed constant": (
+        ["--prior", "<tmp>/fixed.json"],
+        "the prior names constants that are not free: ['h_co']",
+    ),
+    "prior SD negative": (
+        ["--prior", "<tmp>/negative.json"],
+        "prior of T_ec: mean and SD must be finite, SD >= 0",
+    ),
+    "free unknown": (["--free", "nope"], "unknown constant(s) ['nope'] for model 'mh'"),
+    "free twice": (["--free", "T_ec,T_ec"], "a constant is named twice in ['T_ec', 'T_ec']"),
+    "se without targets": (
+        ["--criterion", "se"],
+        "criterion 'se' needs target constants among the free ones",
+    ),
+    "se target not free": (
+        ["--criterion", "se", "--targets", "B"],
+        "criterion 'se' needs target constants among the free ones",
+    ),
+    "subject unknown": (["--subject", "nope"], "the dataset has no trials of subject 'nope'"),
+    "more trials than candidates": (
+        ["--trials", "9", "--candidates", "4"],
+        "--trials 9: more than the 4 candidates to choose from",
+    ),
+    "fewer candidates than the reference": (
+        ["--candidates", "4"],
+        "4 candidates: fewer than the reference design's 14 trials; give --trials N",
+    ),
+    "prior draws past the limit": (
+        ["--prior", "<tmp>/prior.json", "--draws", "1000"],
+        "design: screening 2,883 candidates at 1,000 prior draws: 3,157,248,000 samples x 2 CE "
+        "steps per sample = 6,314,496,000 CE steps, over the limit of 50,000,000; raise it with "
+        "--max-steps N",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFUSALS))
+def test_cli_refusals_are_one_line_exit_2_and_write_nothing(tmp_path, capsys, monkeypatch, case):
+    from muscle_jax.cli import design as command
     from muscle_jax.cli import main
 
-    assert main(["design", "--model", "mh", "--noise", "0", "--out", str(tmp_path)]) == 2
+    def never(*args, **kwargs):
+        raise AssertionError("a refused request reached the search")
+
+    monkeypatch.setattr(command, "random_candidates", never)
+    monkeypatch.setattr(command, "design", never)
+    (tmp_path / "fit.json").write_text('{"rmse": 0.1}')
+    (tmp_path / "bad.json").write_text('{"T_ec": {"mean": -6.23}}')
+    (tmp_path / "prior.json").write_text('{"T_ec": {"mean": -6.23, "sd": 1}}')
+    (tmp_path / "fixed.json").write_text('{"h_co": {"mean": 1, "sd": 0.1}}')
+    (tmp_path / "negative.json").write_text('{"T_ec": {"mean": -6.23, "sd": -1}}')
+    os.mkfifo(tmp_path / "fifo")
+    extra, expected = REFUSALS[case]
+    argv = [a.replace("<tmp>", str(tmp_path)) for a in extra]
+    out = tmp_path / "out"
+    assert main(["design", "--model", "mh", *argv, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--noise" in err[0]
+    assert err == ["muscle-jax: error: " + expected.replace("<tmp>", str(tmp_path))]
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("option", ["--noise", "--prior"])

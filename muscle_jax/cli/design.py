@@ -21,8 +21,9 @@ from fitting.design import (
     random_candidates,
     reference_design,
     screening_budget,
+    validate_request,
 )
-from fitting.design_check import check, check_budget
+from fitting.design_check import Check, check, check_budget
 from fitting.design_space import most_design_samples
 from muscle_jax.cli.options import (
     REFERENCE_DATA,
@@ -185,10 +186,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--draws must be at least 1, got {args.draws}")
     noise = noise_level(args.noise)
     prior = _prior(args.prior)
+    validate_request(args.model, params, free, args.criterion, _names(args.targets) or None, prior)
     # The whole screening pass (every candidate, at every prior draw) is checked against the
     # limits before any candidate is drawn, and so is one pass of --check's fits. The grid's
     # lengths do not depend on the muscle; design() builds it again for the reference's.
     screened = candidate_grid(params.muscle) if args.candidates is None else args.candidates
+    count = screened if isinstance(screened, int) else len(screened)
     draws = args.draws if prior is not None else 1
     check_request(args, screening_budget(screened, len(free), draws=draws, dt=args.dt))
     data_dir = args.data if args.data is not None else REFERENCE_DATA
@@ -196,8 +199,14 @@ def run(args: argparse.Namespace) -> int:
     reference = reference_design(dataset, params.muscle, args.subject)
     params = params._replace(muscle=reference.muscle)
     trials = args.trials if args.trials is not None or args.seconds else len(reference.specs)
+    if trials is not None and trials > count:
+        raise UsageError(
+            f"--trials {trials}: more than the {count:,} candidates to choose from"
+            if args.trials is not None
+            else f"{count:,} candidates: fewer than the reference design's {trials} trials; "
+            "give --trials N"
+        )
     if args.check is not None:
-        count = screened if isinstance(screened, int) else len(screened)
         most = most_design_samples(count, trials=trials, seconds=args.seconds)
         recorded = sum(len(p.time) for p in reference.protocols)
         designs = [(min(trials or count, count), most), (len(reference.protocols), recorded)]
@@ -283,6 +292,8 @@ def run(args: argparse.Namespace) -> int:
             "converged": mine.converged,
             "reference_converged": theirs.converged,
             "seconds": time.perf_counter() - started,
+            "stops": _stops(mine),
+            "reference_stops": _stops(theirs),
         }
     doc = finite_tree(doc)
     muscle = dataset.muscle
@@ -329,6 +340,12 @@ def run(args: argparse.Namespace) -> int:
             print(line)
         print("wrote " + ", ".join(str(f) for f in files))
     return 0
+
+
+def _stops(result: Check) -> list[dict]:
+    """Each fit of a check: its trial points, whether it converged, why it stopped, its time."""
+    each = zip(result.steps, result.each_converged, result.messages, result.seconds, strict=True)
+    return [{"steps": n, "converged": c, "message": m, "seconds": s} for n, c, m, s in each]
 
 
 def _geometric_ratio(se: dict[str, float], ref: dict[str, float]) -> float:
