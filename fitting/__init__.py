@@ -7,7 +7,7 @@ Levenberg-Marquardt from :mod:`fitting.least_squares`; several starts),
 :mod:`fitting.uncertainty` (Gauss-Newton standard errors), :mod:`fitting.recipes` (the paper's
 staged procedure), :mod:`fitting.pipeline` (a staged calibration described in a file),
 :mod:`fitting.design` (experiment design by Fisher information: ``from fitting import design``;
-its candidate space in :mod:`fitting.design_space`, its check by simulation in
+its candidate space in :mod:`fitting.design_space`, its simulation and check in
 :mod:`fitting.design_check`).
 """
 

@@ -60,7 +60,7 @@ from fitting.design_space import (
 )
 from fitting.loss import TrialBatch, predict
 from muscle_jax.budget import Budget, estimate, sample_count
-from muscle_jax.datasets import Dataset, Trial, model_protocol, subject_muscle
+from muscle_jax.datasets import Dataset, model_protocol, subject_muscle
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
@@ -91,9 +91,7 @@ __all__ = [
     "candidate_grid",
     "criterion_values",
     "design",
-    "design_dataset",
     "duration_s",
-    "fill",
     "manifest",
     "max_correlation",
     "predicted_errors",
@@ -104,7 +102,6 @@ __all__ = [
     "relative",
     "screening_budget",
     "select",
-    "simulated_forces",
     "trial_ids",
     "trial_information",
     "validate_request",
@@ -732,7 +729,7 @@ def manifest(
 ) -> dict[str, Any]:
     """The chosen design as a dataset manifest (docs/datasets.md): one trial per chosen protocol,
     its ``protocol`` object describing it in lab units (:func:`protocol_of`), its ``file`` the
-    CSV to be recorded, or simulated by :func:`fill`."""
+    CSV to be recorded, or simulated by :func:`fitting.design_check.fill`."""
     subjects = {subject: dict(overrides or {})} if subject is not None else {}
     trials = []
     for trial_id, spec in zip(trial_ids(result.chosen), result.chosen, strict=True):
@@ -748,7 +745,7 @@ def manifest(
         "temperature_C": None,
         "provenance": "An experiment design: protocols chosen by Fisher information for the "
         f"{result.model.upper()} constants {', '.join(result.free)}. The force is yet to be "
-        "recorded (or simulated: fitting.design.fill).",
+        "recorded (or simulated: fitting.design_check.fill).",
         "synthetic": True,
         "subjects": subjects,
         "generator": {
@@ -763,71 +760,3 @@ def manifest(
         },
         "trials": trials,
     }
-
-
-def simulated_forces(
-    model: str,
-    params: Params,
-    protocols: Sequence[Protocol],
-    *,
-    dt: float = DEFAULT_DT,
-    muscles: Sequence[Muscle] | None = None,
-) -> list[np.ndarray]:
-    """The noise-free force of each protocol (N, at its sample times)."""
-    muscles = [params.muscle] * len(protocols) if muscles is None else list(muscles)
-    out: list[np.ndarray] = [np.zeros(0)] * len(protocols)
-    for longest, group in _buckets([len(p.time) for p in protocols]).items():
-        batch = _batch([protocols[i] for i in group], [muscles[i] for i in group], longest)
-        F, record = predict(model, params, batch, {}, dt=dt, with_status=True)
-        F, status = gather(F), gather(record.status)
-        for row, i in enumerate(group):
-            if np.any(status[row] != SOLVED):
-                raise MuscleJaxError(f"protocol {i} of the design: the force balance is not solved")
-            out[i] = F[row, : len(protocols[i].time)]
-    return out
-
-
-def design_dataset(
-    specs: Sequence[Mapping[str, Any]],
-    forces: Sequence[np.ndarray],
-    *,
-    muscle: str,
-    provenance: str,
-    ids: Sequence[str] | None = None,
-    protocols: Sequence[Protocol] | None = None,
-) -> Dataset:
-    """A :class:`~muscle_jax.datasets.Dataset` (no subjects) of the protocols and forces given."""
-    ids = trial_ids(specs) if ids is None else list(ids)
-    protocols = [protocol_of(s) for s in specs] if protocols is None else list(protocols)
-    trials = tuple(
-        Trial(i, None, p, np.asarray(f, float), {**dict(s), "role": "design"})
-        for i, s, p, f in zip(ids, specs, protocols, forces, strict=True)
-    )
-    return Dataset(muscle, None, provenance, True, {}, trials)
-
-
-def fill(
-    model: str,
-    params: Params,
-    specs: Sequence[Mapping[str, Any]],
-    *,
-    noise_N: float = 0.0,
-    seed: int = 0,
-    dt: float = DEFAULT_DT,
-    muscle: str = "simulated muscle",
-) -> Dataset:
-    """A design's trials with the force ``model`` predicts at ``params`` plus white Gaussian
-    noise of SD ``noise_N`` (N), as a dataset (``muscle_jax.write_dataset`` writes it)."""
-    protocols = [protocol_of(s) for s in specs]
-    rng = np.random.default_rng(seed)
-    forces = [
-        F + rng.normal(0.0, noise_N, F.shape) if noise_N > 0 else F
-        for F in simulated_forces(model, params, protocols, dt=dt)
-    ]
-    return design_dataset(
-        specs,
-        forces,
-        muscle=muscle,
-        provenance=f"SIMULATED by the {model.upper()} model of muscle_jax, noise SD {noise_N} N",
-        protocols=protocols,
-    )

@@ -1,5 +1,6 @@
-"""A design checked by simulation (:mod:`fitting.design`): simulate its trials at the best guess,
-add white Gaussian force noise ``repeats`` times, fit the free constants to each noisy copy, and
+"""A design simulated (:mod:`fitting.design`): the force of its trials at the best guess, with or
+without white Gaussian noise, as a dataset (:func:`fill`); and its check by simulation
+(:func:`check`): add the noise ``repeats`` times, fit the free constants to each noisy copy, and
 compare the SD of the estimates (the realised standard errors) with the predicted ones,
 ``SE_i = sqrt((I^-1)_ii)``. With ``K`` Gaussian estimates the SD is within 30 % of the true one
 with probability 0.997 for ``K = 50`` (chi-squared, ``K - 1`` degrees of freedom).
@@ -8,19 +9,91 @@ with probability 0.997 for ``K = 50`` (chi-squared, ``K - 1`` degrees of freedom
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from fitting.design import DEFAULT_NOISE_N, design_dataset, simulated_forces
-from fitting.loss import make_batches
+from fitting.design import DEFAULT_NOISE_N, _batch, _buckets, protocol_of, trial_ids
+from fitting.loss import make_batches, predict
 from fitting.optimize import fit
 from muscle_jax.budget import Budget, estimate
+from muscle_jax.datasets import Dataset, Trial
+from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
 from muscle_jax.protocols import SAMPLE_DT, Protocol
+from muscle_jax.sharding import gather
 from muscle_jax.simulate import DEFAULT_DT
+from muscle_jax.status import SOLVED
+
+
+def simulated_forces(
+    model: str,
+    params: Params,
+    protocols: Sequence[Protocol],
+    *,
+    dt: float = DEFAULT_DT,
+    muscles: Sequence[Muscle] | None = None,
+) -> list[np.ndarray]:
+    """The noise-free force of each protocol (N, at its sample times)."""
+    muscles = [params.muscle] * len(protocols) if muscles is None else list(muscles)
+    out: list[np.ndarray] = [np.zeros(0)] * len(protocols)
+    for longest, group in _buckets([len(p.time) for p in protocols]).items():
+        batch = _batch([protocols[i] for i in group], [muscles[i] for i in group], longest)
+        F, record = predict(model, params, batch, {}, dt=dt, with_status=True)
+        F, status = gather(F), gather(record.status)
+        for row, i in enumerate(group):
+            if np.any(status[row] != SOLVED):
+                raise MuscleJaxError(f"protocol {i} of the design: the force balance is not solved")
+            out[i] = F[row, : len(protocols[i].time)]
+    return out
+
+
+def design_dataset(
+    specs: Sequence[Mapping[str, Any]],
+    forces: Sequence[np.ndarray],
+    *,
+    muscle: str,
+    provenance: str,
+    ids: Sequence[str] | None = None,
+    protocols: Sequence[Protocol] | None = None,
+) -> Dataset:
+    """A :class:`~muscle_jax.datasets.Dataset` (no subjects) of the protocols and forces given."""
+    ids = trial_ids(specs) if ids is None else list(ids)
+    protocols = [protocol_of(s) for s in specs] if protocols is None else list(protocols)
+    trials = tuple(
+        Trial(i, None, p, np.asarray(f, float), {**dict(s), "role": "design"})
+        for i, s, p, f in zip(ids, specs, protocols, forces, strict=True)
+    )
+    return Dataset(muscle, None, provenance, True, {}, trials)
+
+
+def fill(
+    model: str,
+    params: Params,
+    specs: Sequence[Mapping[str, Any]],
+    *,
+    noise_N: float = 0.0,
+    seed: int = 0,
+    dt: float = DEFAULT_DT,
+    muscle: str = "simulated muscle",
+) -> Dataset:
+    """A design's trials with the force ``model`` predicts at ``params`` plus white Gaussian
+    noise of SD ``noise_N`` (N), as a dataset (``muscle_jax.write_dataset`` writes it)."""
+    protocols = [protocol_of(s) for s in specs]
+    rng = np.random.default_rng(seed)
+    forces = [
+        F + rng.normal(0.0, noise_N, F.shape) if noise_N > 0 else F
+        for F in simulated_forces(model, params, protocols, dt=dt)
+    ]
+    return design_dataset(
+        specs,
+        forces,
+        muscle=muscle,
+        provenance=f"SIMULATED by the {model.upper()} model of muscle_jax, noise SD {noise_N} N",
+        protocols=protocols,
+    )
 
 
 def check_budget(

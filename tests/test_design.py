@@ -14,7 +14,7 @@ import pytest
 
 import muscle_jax as mj
 from fitting import design as fd
-from fitting.design_check import check
+from fitting.design_check import check, fill, simulated_forces
 from fitting.design_space import LONGEST_S, SHORTEST_S, _isokinetic, most_design_samples
 from fitting.loss import make_batches
 from fitting.uncertainty import gauss_newton
@@ -67,10 +67,8 @@ def test_information_matches_central_differences(setting):
     columns = []
     for name in NAMES:
         h = 1e-5 * abs(values[name])
-        up = fd.simulated_forces(
-            "mh", with_values(params, {name: values[name] + h}), protocols, dt=DT
-        )
-        down = fd.simulated_forces(
+        up = simulated_forces("mh", with_values(params, {name: values[name] + h}), protocols, dt=DT)
+        down = simulated_forces(
             "mh", with_values(params, {name: values[name] - h}), protocols, dt=DT
         )
         columns.append([(u - d) / (2 * h) for u, d in zip(up, down, strict=True)])
@@ -84,7 +82,7 @@ def test_information_matches_central_differences(setting):
 
 def test_predicted_stderr_equals_the_fit_gauss_newton_stderr(setting):
     params, specs, protocols, _ = setting
-    data = fd.fill("mh", params, specs, noise_N=NOISE, seed=3, dt=DT)
+    data = fill("mh", params, specs, noise_N=NOISE, seed=3, dt=DT)
     values = [params_to_values(params)[n] for n in NAMES]
     unc = gauss_newton("mh", params, make_batches(data, params), NAMES, values, dt=DT)
     info = fd.trial_information(
@@ -174,7 +172,7 @@ def test_design_manifest_fills_and_loads(setting, tmp_path):
     assert result.candidates == len(specs) and len(result.chosen) == 2
     doc = fd.manifest(result, muscle="test muscle")
     assert [t["protocol"] for t in doc["trials"]] == result.chosen
-    data = fd.fill("mh", params, result.chosen, dt=DT, muscle="test muscle")
+    data = fill("mh", params, result.chosen, dt=DT, muscle="test muscle")
     mj.write_dataset(data, tmp_path / "filled")
     written = json.loads((tmp_path / "filled" / "manifest.json").read_text())
     assert [t["protocol"] for t in written["trials"]] == result.chosen
