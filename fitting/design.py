@@ -92,6 +92,7 @@ __all__ = [
     "criterion_values",
     "design",
     "duration_s",
+    "final_budget",
     "manifest",
     "max_correlation",
     "predicted_errors",
@@ -243,6 +244,28 @@ def screening_budget(
     )
     return Budget(
         what, draws * n, draws * padded, one.substeps, draws * padded * one.substeps, memory
+    )
+
+
+def final_budget(
+    trials: int, reference: Sequence[int], free: int, *, dt: float, chunk: int = CHUNK
+) -> Budget:
+    """The :class:`~muscle_jax.budget.Budget` of :func:`design`'s second pass: ``trials`` chosen
+    trials (at most; each counted at the longest recording of the candidate space,
+    :data:`~fitting.design_space.LONGEST_S`) and the reference's trials of ``reference`` samples
+    each, simulated at ``dt`` in forward mode with ``free`` tangents, all padded to one rung of
+    the ladder and filled to whole chunks as :func:`trial_information` runs them (``one``)."""
+    n = trials + len(reference)
+    size = _chunk(n, chunk)
+    padded = -(-n // size) * size
+    rung = _rung(max([sample_count(LONGEST_S), *reference]))
+    return estimate(
+        f"design: the {trials:,} chosen and {len(reference):,} reference trials at dt {dt:g} s",
+        contractions=padded,
+        samples=padded * rung,
+        sample_dt=SAMPLE_DT,
+        dt=dt,
+        fields=1 + 2 * free,
     )
 
 

@@ -276,20 +276,30 @@ def random_candidates(muscle: Muscle, n: int, *, seed: int = 0) -> list[dict[str
     return out
 
 
+def most_design_trials(
+    candidates: int, *, trials: int | None = None, seconds: float | None = None
+) -> int:
+    """The most trials a design chosen from ``candidates`` of this space can hold: ``trials``,
+    or as many recordings of the shortest (:data:`SHORTEST_S`) as fit in ``seconds``; at most
+    ``candidates`` (each candidate is chosen at most once)."""
+    if trials is not None:
+        return min(trials, candidates)
+    if seconds is None:
+        raise MuscleJaxError("give the number of trials or the recording-time budget")
+    return min(candidates, math.floor(seconds / SHORTEST_S))
+
+
 def most_design_samples(
     candidates: int, *, trials: int | None = None, seconds: float | None = None
 ) -> int:
     """The most samples (at :data:`~muscle_jax.protocols.SAMPLE_DT`) a design chosen from
-    ``candidates`` of this space can hold: ``trials`` of the longest recording
-    (:data:`LONGEST_S`), or with a recording-time budget of ``seconds``, that time's samples plus
-    one per trial, for as many trials as the shortest recording (:data:`SHORTEST_S`) lets fit
-    (at most ``candidates``; each candidate is chosen at most once)."""
+    ``candidates`` of this space can hold: :func:`most_design_trials` of the longest recording
+    (:data:`LONGEST_S`), and with a recording-time budget of ``seconds``, at most that time's
+    samples plus one per trial."""
+    n = most_design_trials(candidates, trials=trials, seconds=seconds)
     longest = round(LONGEST_S / SAMPLE_DT) + 1
-    if trials is not None:
-        return min(trials, candidates) * longest
     if seconds is None:
-        raise MuscleJaxError("give the number of trials or the recording-time budget")
-    n = min(candidates, math.floor(seconds / SHORTEST_S))
+        return n * longest
     return min(n * longest, round(seconds / SAMPLE_DT) + n)
 
 

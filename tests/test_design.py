@@ -302,6 +302,12 @@ REFUSALS = {
         ["--trials", "9", "--candidates", "4"],
         "--trials 9: more than the 4 candidates to choose from",
     ),
+    "dt past the limit in the second pass": (
+        ["--dt", "1e-7"],
+        "design: the 14 chosen and 14 reference trials at dt 1e-07 s: 56,352 samples x 10,000 CE "
+        "steps per sample = 563,520,000 CE steps, over the limit of 50,000,000; raise it with "
+        "--max-steps N",
+    ),
     "fewer candidates than the reference": (
         ["--candidates", "4"],
         "4 candidates: fewer than the reference design's 14 trials; give --trials N",
@@ -369,6 +375,27 @@ def test_screening_budget_counts_the_samples_the_screening_simulates(setting, mo
     assert budget.ce_steps == 3 * sum(simulated) * round(1e-3 / fd.SCREEN_DT)
     # Counted before drawing, each candidate at the longest rung: never less.
     assert fd.screening_budget(40, len(NAMES), chunk=16).samples >= sum(simulated)
+
+
+def test_final_budget_counts_the_samples_of_the_second_pass(setting, monkeypatch):
+    params, specs, _, _ = setting
+    longest = max(fd.candidate_grid(params.muscle), key=fd.duration_s)
+    reference = fd.Reference([longest], [fd.protocol_of(longest)], None, {}, params.muscle)
+    simulated = []
+
+    def record(theta, params, batch, *, model, names, dt, mesh):
+        n, samples = np.shape(batch.protocols.l_m)
+        simulated.append(n * samples)
+        J = np.random.default_rng(n).normal(size=(n, 5, len(names)))
+        return np.einsum("tki,tkj->tij", J, J), np.zeros(n, int)
+
+    monkeypatch.setattr(fd, "_information", record)
+    fd.design("mh", params, NAMES, trials=2, candidates=specs, reference=reference, dt=DT)
+    # The last call is the second pass: 2 chosen trials and the reference, padded to the rung
+    # of the longest recording and filled to a chunk of 4.
+    budget = fd.final_budget(2, [len(reference.protocols[0].time)], len(NAMES), dt=DT)
+    assert budget.samples == simulated[-1] == 4 * 1761
+    assert budget.ce_steps == simulated[-1]
 
 
 def test_the_longest_and_shortest_recording_bound_every_candidate(setting):

@@ -16,6 +16,7 @@ from fitting.design import (
     DEFAULT_NOISE_N,
     candidate_grid,
     design,
+    final_budget,
     manifest,
     max_correlation,
     random_candidates,
@@ -24,7 +25,7 @@ from fitting.design import (
     validate_request,
 )
 from fitting.design_check import Check, check, check_budget
-from fitting.design_space import most_design_samples
+from fitting.design_space import most_design_samples, most_design_trials
 from muscle_jax.cli.options import (
     REFERENCE_DATA,
     UsageError,
@@ -188,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
     prior = _prior(args.prior)
     validate_request(args.model, params, free, args.criterion, _names(args.targets) or None, prior)
     # The whole screening pass (every candidate, at every prior draw) is checked against the
-    # limits before any candidate is drawn, and so is one pass of --check's fits. The grid's
+    # limits before any candidate is drawn, and so are the second pass of the chosen and the
+    # reference trials at --dt and one pass of --check's fits. The grid's
     # lengths do not depend on the muscle; design() builds it again for the reference's.
     screened = candidate_grid(params.muscle) if args.candidates is None else args.candidates
     count = screened if isinstance(screened, int) else len(screened)
@@ -206,10 +208,12 @@ def run(args: argparse.Namespace) -> int:
             else f"{count:,} candidates: fewer than the reference design's {trials} trials; "
             "give --trials N"
         )
+    most = most_design_trials(count, trials=trials, seconds=args.seconds)
+    recorded = [len(p.time) for p in reference.protocols]
+    check_request(args, final_budget(most, recorded, len(free), dt=args.dt))
     if args.check is not None:
-        most = most_design_samples(count, trials=trials, seconds=args.seconds)
-        recorded = sum(len(p.time) for p in reference.protocols)
-        designs = [(min(trials or count, count), most), (len(reference.protocols), recorded)]
+        samples = most_design_samples(count, trials=trials, seconds=args.seconds)
+        designs = [(most, samples), (len(recorded), sum(recorded))]
         check_request(args, check_budget(args.check, designs, len(free), dt=args.dt))
     target = claim_out(args, out, RESULT_FILES, command_inputs(args, dataset))
     candidates = (
