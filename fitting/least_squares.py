@@ -14,11 +14,11 @@ included), and stops when both ``z`` and ``r`` change little over an accepted st
 
 That test needs an accepted step, and near the minimum of a fit to noisy data none may come: the
 loss is only piecewise smooth (the force balance's bounded Newton iterations), so a trial point
-whose predicted reduction is below that roughness (about 1e-11 of the loss) is rejected as often
-as not, and the start gives up after :data:`MAX_REJECTIONS` of them at a point that is the
-minimum for all the loss can tell. So the fit also stops where the full Gauss-Newton step from the
-last accepted point would lower the loss by less than ``ftol`` of itself (MINPACK's ``ftol``
-test, on the predicted reduction)::
+whose predicted reduction is below that roughness is rejected as often as not (on MH fits of 14
+trials, trial points predicting 3e-12 to 2e-11 of the loss: docs/design.md), and the start gives up
+after :data:`MAX_REJECTIONS` of them at a point that is the minimum for all the loss can tell. So
+the fit also stops where the full Gauss-Newton step from the last accepted point would lower the
+loss by less than ``ftol`` of itself (MINPACK's ``ftol`` test, on the predicted reduction)::
 
     decrement = |Q^T r|^2 / |r|^2 < ftol,      J = Q R   (the reduced QR factorisation)
 
