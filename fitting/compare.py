@@ -51,6 +51,7 @@ from muscle_jax.analysis.trials import analyze_trial
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
+from muscle_jax.schemes import DEFAULT_SCHEME
 from muscle_jax.sharding import gather
 from muscle_jax.status import SolverStatus, first_failure, solver_status
 
@@ -317,14 +318,22 @@ class Traces:
 
 
 def predict_trials(
-    model: str, params: Params, data: Dataset, dt: float, mesh: Mesh | None = None
+    model: str,
+    params: Params,
+    data: Dataset,
+    dt: float,
+    mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ) -> Traces:
-    """Every trial of ``data`` simulated with ``model`` and ``params`` at time step ``dt`` (s),
-    with the solver status of all of them (:func:`muscle_jax.status.first_failure`)."""
+    """Every trial of ``data`` simulated with ``model`` and ``params`` at time step ``dt`` (s)
+    by the integration scheme ``scheme`` (:func:`muscle_jax.simulate`), with the solver status
+    of all of them (:func:`muscle_jax.status.first_failure`)."""
     time, measured, predicted, stimulated = {}, {}, {}, {}
     statuses = []
     for b in make_batches(data, params):
-        force, record = predict(model, params, b, {}, dt=dt, mesh=mesh, with_status=True)
+        force, record = predict(
+            model, params, b, {}, dt=dt, mesh=mesh, with_status=True, scheme=scheme
+        )
         statuses.append(solver_status(record, [f"trial {i}" for i in b.ids]))
         force = gather(force)
         for i, trial_id in enumerate(b.ids):
@@ -673,12 +682,16 @@ def compare_models(
                 if stage.result is not None:
                     statuses.append((f"{prefix}{model}: stage {stage.name!r}", stage.result.solver))
             simulated = base_model(model)
-            traces = predict_trials(simulated, result.params, fold.test, pipeline.dt_s, mesh)
+            traces = predict_trials(
+                simulated, result.params, fold.test, pipeline.dt_s, mesh, pipeline.scheme
+            )
             statuses.append((f"{prefix}{model}: prediction of the held-out trials", traces.status))
             ref_traces = traces
             if outside:
                 extra = dataclasses.replace(fold.train, trials=tuple(outside.values()))
-                more = predict_trials(simulated, result.params, extra, pipeline.dt_s, mesh)
+                more = predict_trials(
+                    simulated, result.params, extra, pipeline.dt_s, mesh, pipeline.scheme
+                )
                 statuses.append(
                     (f"{prefix}{model}: prediction of the reference trials", more.status)
                 )

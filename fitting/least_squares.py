@@ -35,7 +35,7 @@ contractions carrying one tangent per free constant) and kept as a matrix, so th
 linear solves and predicted reductions are products with it rather than further passes through
 the simulator.
 
-Each step is compiled once per model, free constants, batch shapes, ``dt`` and mesh, as the
+Each step is compiled once per model, free constants, batch shapes, ``dt``, mesh and scheme, as the
 loss and gradient of the other optimisers are: the data, the parameter values, the transform's
 scales and the tolerance are arguments and the trial ids are blanked.
 """
@@ -53,6 +53,7 @@ import optimistix as optx
 
 from fitting.loss import anonymous, residuals
 from fitting.transforms import Transform
+from muscle_jax.schemes import DEFAULT_SCHEME
 
 #: Consecutive rejected trial points (each shrinking the trust region by 4, so by 4**15 = 2**30,
 #: as the 30 halvings of the other optimisers' line search) after which a start is given up.
@@ -103,11 +104,21 @@ class LMStep(NamedTuple):
     ok: Any
 
 
-def lm_init(Z, *, params, batches, model, transform: Transform, dt, mesh=None) -> LMState:
+def lm_init(
+    Z,
+    *,
+    params,
+    batches,
+    model,
+    transform: Transform,
+    dt,
+    mesh=None,
+    scheme=DEFAULT_SCHEME,
+) -> LMState:
     """The solver state of every start at ``Z`` (nothing evaluated yet: the first
     :func:`lm_step` evaluates the residuals and Jacobian at ``Z`` and accepts it)."""
     scales = jnp.asarray(transform.scales, float)
-    static = _static(model, transform, dt, mesh)
+    static = _static(model, transform, dt, mesh, scheme)
     leaves = _compiled_init(jnp.asarray(Z), scales, params, anonymous(batches), **static)
     return LMState(leaves, jnp.zeros(Z.shape[0], bool), jnp.full(Z.shape[0], jnp.inf))
 
@@ -124,6 +135,7 @@ def lm_step(
     transform: Transform,
     dt,
     mesh=None,
+    scheme=DEFAULT_SCHEME,
 ) -> LMStep:
     """One Levenberg-Marquardt step of every start: evaluate the residuals and Jacobian at the
     trial point, accept it or shrink the trust region, and propose the next trial point. The
@@ -138,30 +150,31 @@ def lm_step(
         jnp.asarray(tol, float),
         params,
         anonymous(batches),
-        **_static(model, transform, dt, mesh),
+        **_static(model, transform, dt, mesh, scheme),
     )
     Z_new, leaves, terminated, decrement, f, g, rejections, ok = out
     return LMStep(Z_new, LMState(leaves, terminated, decrement), f, g, rejections, ok)
 
 
-def _static(model, transform: Transform, dt, mesh) -> dict[str, Any]:
+def _static(model, transform: Transform, dt, mesh, scheme) -> dict[str, Any]:
     return {
         "model": model,
         "names": transform.names,
         "kinds": transform.kinds,
         "dt": dt,
         "mesh": mesh,
+        "scheme": scheme,
     }
 
 
-def _problem(scales, tol, params, batches, *, model, names, kinds, dt, mesh):
+def _problem(scales, tol, params, batches, *, model, names, kinds, dt, mesh, scheme):
     """The solver and its residual function ``fn(z, None) -> (r, None)`` with ``J`` kept as a
     matrix (:func:`_with_jacobian_matrix`)."""
     transform = Transform(names, kinds, tuple(scales))
 
     def r(z):
         values = dict(zip(names, transform.to_values(z), strict=True))
-        return residuals(model, params, batches, values, dt=dt, mesh=mesh)
+        return residuals(model, params, batches, values, dt=dt, mesh=mesh, scheme=scheme)
 
     fn = _with_jacobian_matrix(r)
     return optx.LevenbergMarquardt(rtol=tol, atol=tol), lambda z, _: (fn(z), None)
@@ -193,7 +206,7 @@ def _template(solver, fn, z):
     return solver.init(fn, z, None, {}, f_struct, None, frozenset())
 
 
-_STATIC = ("model", "names", "kinds", "dt", "mesh")
+_STATIC = ("model", "names", "kinds", "dt", "mesh", "scheme")
 
 
 @partial(jax.jit, static_argnames=_STATIC)

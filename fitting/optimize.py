@@ -41,6 +41,7 @@ from fitting.uncertainty import Uncertainty, simulate_with_jacobian, uncertainty
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
 from muscle_jax.params import check_params, params_to_values, with_values
+from muscle_jax.schemes import DEFAULT_SCHEME, check_scheme
 from muscle_jax.sharding import check_mesh
 from muscle_jax.simulate import DEFAULT_DT, resolve_model
 from muscle_jax.status import SolverStatus
@@ -97,6 +98,7 @@ def fit(
     resume: bool = False,
     mesh: Mesh | None = None,
     non_negative: Sequence[str] = (),
+    scheme: str = DEFAULT_SCHEME,
 ) -> FitResult:
     """Fit the constants named in ``free`` (all others fixed at ``params``) to ``batches``.
 
@@ -131,8 +133,11 @@ def fit(
       non_negative: free constants without a sign class of their own (``A``-``D``) to keep
         positive in this fit, by ``value = exp(z)`` (:func:`fitting.transforms.make_transform`);
         each must start positive.
+      scheme: the integration scheme of every simulation of the fit (:func:`muscle_jax.simulate`:
+        ``"backward_euler"`` or ``"sdirk2"``, docs/numerics.md), the final evaluation's included.
     """
     m = resolve_model(model)
+    check_scheme(scheme)
     free = tuple(free)
     if not free:
         raise MuscleJaxError("name at least one constant to fit")
@@ -173,6 +178,7 @@ def fit(
     if checkpoint is not None:
         options = {"optimizer": opt[0], "learning_rate": opt[1], "steps": steps, "starts": starts}
         options |= {"gtol": gtol, "ftol": ftol, "patience": stops[2], "dt": dt, "seed": seed}
+        options |= {"scheme": scheme}
         fp = fingerprint(m.name, params, batches, transform, Z, options)
     t0 = time.perf_counter()
     z_best, history, losses, converged, n_steps, message = _run(
@@ -187,6 +193,7 @@ def fit(
         progress=progress,
         checkpoint=None if checkpoint is None else (Path(checkpoint), resume, fp),
         mesh=mesh,
+        scheme=scheme,
     )
     values = [float(v) for v in transform.to_values(jnp.asarray(z_best))]
     fitted = with_values(params, dict(zip(free, values, strict=True)))
@@ -203,6 +210,7 @@ def fit(
         loss_history=history,
         start_losses=losses,
         mesh=mesh,
+        scheme=scheme,
     )
 
 
@@ -220,10 +228,12 @@ def evaluate(
     loss_history: Sequence[float] = (),
     start_losses: Sequence[float] = (),
     mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ) -> FitResult:
     """The :class:`FitResult` of constants ``params`` on ``batches``: loss, RMSE per trial and in
     all, the Gauss-Newton uncertainty of the ``free`` constants and the solver status of the
-    simulation, from one forward-mode pass (``mesh``: split across its devices). Raises
+    simulation, from one forward-mode pass (``mesh``: split across its devices; ``scheme``: the
+    integration scheme, :func:`muscle_jax.simulate`). Raises
     :class:`~muscle_jax.errors.ParameterError` where a constant lies outside its physical range
     (:data:`muscle_jax.params.PHYSICAL_RANGES`): the fit's transforms keep signs, not ranges."""
     free = tuple(free)
@@ -235,7 +245,7 @@ def evaluate(
     theta = list(values.values())
     # One compiled pass: the forces, the residuals and their Jacobian together.
     forces, res, J, solver = simulate_with_jacobian(
-        model, params, batches, free, theta, dt=dt, mesh=mesh
+        model, params, batches, free, theta, dt=dt, mesh=mesh, scheme=check_scheme(scheme)
     )
     loss = float(res @ res) / float(sum(np.sum(b.weights) for b in batches))
     errors = errors_of(batches, forces)
@@ -263,12 +273,14 @@ def evaluate(
     )
 
 
-def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt, mesh=None):
+def _value_and_grad(
+    Z, *, params, batches, model, transform: Transform, dt, mesh=None, scheme=DEFAULT_SCHEME
+):
     """Loss and gradient at every start's ``z`` (leading axis), in forward mode for up to
     :data:`~fitting.gradients.FORWARD_MODE_MAX_FREE` free constants and in reverse mode beyond
-    (:mod:`fitting.gradients`), compiled once per model, free
-    constants, batch shapes, ``dt`` and mesh: the parameter values, the data and the transform's
-    scales (which come from the start values) are arguments, and the trial ids (static in a
+    (:mod:`fitting.gradients`), compiled once per model, free constants, batch shapes, ``dt``,
+    mesh and scheme: the parameter values, the data and the transform's scales (which come from
+    the start values) are arguments, and the trial ids (static in a
     :class:`~fitting.loss.TrialBatch`, unused by the loss) are blanked, so a second fit of the same
     shape, from any start and on any trials, reuses the compiled function."""
     scales = jnp.asarray(transform.scales, float)
@@ -282,16 +294,17 @@ def _value_and_grad(Z, *, params, batches, model, transform: Transform, dt, mesh
         kinds=transform.kinds,
         dt=dt,
         mesh=mesh,
+        scheme=scheme,
     )
 
 
-@partial(jax.jit, static_argnames=("model", "names", "kinds", "dt", "mesh"))
-def _compiled_value_and_grad(Z, scales, *, params, batches, model, names, kinds, dt, mesh):
+@partial(jax.jit, static_argnames=("model", "names", "kinds", "dt", "mesh", "scheme"))
+def _compiled_value_and_grad(Z, scales, *, params, batches, model, names, kinds, dt, mesh, scheme):
     transform = Transform(names, kinds, tuple(scales))
 
     def loss_fn(z):
         values = dict(zip(names, transform.to_values(z), strict=True))
-        return weighted_loss(model, params, batches, values, dt=dt, mesh=mesh)
+        return weighted_loss(model, params, batches, values, dt=dt, mesh=mesh, scheme=scheme)
 
     return jax.vmap(value_and_grad(loss_fn))(Z)
 
@@ -310,7 +323,19 @@ def _solver(optimizer: str, learning_rate: float, steps: int):
 
 
 def _run(
-    model, params, batches, transform: Transform, Z, *, opt, stops, dt, progress, checkpoint, mesh
+    model,
+    params,
+    batches,
+    transform: Transform,
+    Z,
+    *,
+    opt,
+    stops,
+    dt,
+    progress,
+    checkpoint,
+    mesh,
+    scheme=DEFAULT_SCHEME,
 ):
     """The optimisation loop over all starts at once; returns the best start's point.
 
@@ -322,7 +347,8 @@ def _run(
     together (:mod:`fitting.least_squares`). ``checkpoint`` is ``(path, resume, fingerprint)`` or
     ``None``: the loop state is written to ``path`` after every step, and with ``resume`` a
     checkpoint there of the same fit (:func:`fitting.checkpoints.fingerprint`) is continued.
-    ``mesh`` (or ``None``) splits every batch's trials across its devices.
+    ``mesh`` (or ``None``) splits every batch's trials across its devices; ``scheme`` is the
+    integration scheme of every simulation.
     """
     optimizer, learning_rate, steps = opt
     gtol, ftol, patience = stops
@@ -333,6 +359,7 @@ def _run(
         "transform": transform,
         "dt": dt,
         "mesh": mesh,
+        "scheme": scheme,
     }
     if optimizer == "lm":
         lm = partial(lm_step, tol=lm_tolerance(ftol), **problem)

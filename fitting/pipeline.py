@@ -42,6 +42,7 @@ from muscle_jax.params import (
     params_to_values,
     with_values,
 )
+from muscle_jax.schemes import DEFAULT_SCHEME, SCHEMES
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.status import SolverStatus
 
@@ -54,6 +55,7 @@ PIPELINE_KEYS: dict[str, Any] = {
     "stages": None,
     "description": "",
     "dt_s": DEFAULT_DT,
+    "scheme": DEFAULT_SCHEME,
 }
 STAGE_KEYS: dict[str, Any] = {
     "name": None,
@@ -118,16 +120,18 @@ class PipelineStage:
 @dataclass(frozen=True)
 class Pipeline:
     """A calibration pipeline (:func:`load_pipeline`): the target ``model``, the starting
-    parameter set ``params`` (built-in name or file path), the time step ``dt_s`` (s) and the
-    stages in order. ``start`` replaces constants of ``params`` before the first stage (for the
-    default pipeline of ``compare``, values estimated from the recordings,
-    :func:`fitting.start.starting_constants`), each with how it was found in ``start_sources``;
-    ``start_summary`` says in one line where the start comes from."""
+    parameter set ``params`` (built-in name or file path), the time step ``dt_s`` (s), the
+    integration scheme ``scheme`` of every stage's simulations
+    (:data:`muscle_jax.schemes.SCHEMES`) and the stages in order. ``start`` replaces constants of
+    ``params`` before the first stage (for the default pipeline of ``compare``, values estimated
+    from the recordings, :func:`fitting.start.starting_constants`), each with how it was found in
+    ``start_sources``; ``start_summary`` says in one line where the start comes from."""
 
     model: str
     params: str
     stages: tuple[PipelineStage, ...]
     dt_s: float = DEFAULT_DT
+    scheme: str = DEFAULT_SCHEME
     description: str = ""
     source: str = "pipeline"
     start: dict[str, float] = field(default_factory=dict)
@@ -279,6 +283,10 @@ def parse_pipeline(doc: Any, *, source: str = "pipeline", folder: Path | None = 
     dt = top["dt_s"]
     if isinstance(dt, bool) or not isinstance(dt, int | float) or not 0 < dt < 1:
         raise PipelineError(f"{source}: 'dt_s' must be a time step in s, 0 < dt_s < 1")
+    if top["scheme"] not in SCHEMES:
+        raise PipelineError(
+            f"{source}: 'scheme' must be one of {list(SCHEMES)}, got {top['scheme']!r}"
+        )
     if not isinstance(top["description"], str):
         raise PipelineError(f"{source}: 'description' must be a string")
     if not isinstance(top["stages"], list) or not top["stages"]:
@@ -293,6 +301,7 @@ def parse_pipeline(doc: Any, *, source: str = "pipeline", folder: Path | None = 
         params=params,
         stages=stages,
         dt_s=float(dt),
+        scheme=top["scheme"],
         description=top["description"],
         source=source,
     )
@@ -432,8 +441,8 @@ def calibrate(
       fit_progress: passed to :func:`fitting.optimize.fit` (a progress bar or a callable).
       mesh: passed to :func:`fitting.optimize.fit`.
       reuse: a dict shared by several calls (one per target model): a stage whose model, free
-        constants, trials, starting constants, optimiser, steps and time step equal those of a
-        stage an earlier call fitted takes that stage's :class:`FitResult` instead of fitting
+        constants, trials, starting constants, optimiser, steps, time step and scheme equal those
+        of a stage an earlier call fitted takes that stage's :class:`FitResult` instead of fitting
         again (the same fit gives the same result), and says so. An H stage of the elements
         is the same for every target that starts from the same constants.
       stage_done: called with each stage's :class:`StageResult` (a skipped one too) as it ends.
@@ -474,6 +483,7 @@ def calibrate(
             stage.optimizer,
             stage.steps,
             pipeline.dt_s,
+            pipeline.scheme,
         )
         if reuse is not None and key in reuse:
             result, again = reuse[key], ", the result of the same fit made for an earlier model"
@@ -488,6 +498,7 @@ def calibrate(
                 dt=pipeline.dt_s,
                 progress=fit_progress,
                 mesh=mesh,
+                scheme=pipeline.scheme,
             )
             again = ""
             if reuse is not None:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.errors import MuscleJaxError
+from muscle_jax.schemes import DEFAULT_SCHEME
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,7 @@ def run_recipe(
     progress=False,
     checkpoint=None,
     resume: bool = False,
+    scheme: str = DEFAULT_SCHEME,
     **fit_options,
 ):
     """Run the stages of :func:`paper_recipe` in order; returns the final :class:`FitResult`
@@ -123,7 +125,8 @@ def run_recipe(
     of each stage. With ``checkpoint`` (a path), stage ``i`` checkpoints to ``<path>.stage<i>``
     (:func:`stage_checkpoints`; see :func:`fitting.optimize.fit`): each stage's fingerprint holds
     the constants the stages before it found, so a resumed recipe continues a stage only from the
-    same starting point."""
+    same starting point. ``scheme``: the integration scheme of every stage and of the final
+    evaluation (:func:`fitting.optimize.fit`)."""
     from fitting.loss import make_batches
     from fitting.optimize import evaluate, fit
 
@@ -147,6 +150,7 @@ def run_recipe(
             checkpoint=checkpoints[i],
             resume=resume,
             non_negative=stage.non_negative,
+            scheme=scheme,
             **fit_options,
         )
         results.append(result)
@@ -159,6 +163,7 @@ def run_recipe(
         make_batches(union, params),
         free,
         dt=dt,
+        scheme=scheme,
         converged=all(r.converged for r in results),
         steps=sum(r.steps for r in results),
         seconds=sum(r.seconds for r in results),

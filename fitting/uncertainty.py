@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fitting.loss import anonymous, predict, residuals_of
+from muscle_jax.schemes import DEFAULT_SCHEME
 from muscle_jax.sharding import gather
 from muscle_jax.status import first_failure, solver_status
 
@@ -47,36 +48,51 @@ class Uncertainty(NamedTuple):
         return not self.unidentifiable
 
 
-def gauss_newton(model, params, batches, names, values, *, dt) -> Uncertainty:
+def gauss_newton(
+    model, params, batches, names, values, *, dt, scheme=DEFAULT_SCHEME
+) -> Uncertainty:
     """Standard errors, correlations and identifiability of ``names`` at ``values``."""
     names = tuple(names)
-    _, res, J, _ = simulate_with_jacobian(model, params, batches, names, values, dt=dt)
+    _, res, J, _ = simulate_with_jacobian(
+        model, params, batches, names, values, dt=dt, scheme=scheme
+    )
     return uncertainty(names, values, res, J, sum(b.n_samples for b in batches))
 
 
-def simulate_with_jacobian(model, params, batches, names, values, *, dt, mesh=None):
+def simulate_with_jacobian(
+    model, params, batches, names, values, *, dt, mesh=None, scheme=DEFAULT_SCHEME
+):
     """The simulated force of each batch (N, ``(trials, samples)``), the residual vector ``r``
     (:func:`fitting.loss.residuals`), its Jacobian ``J = d r / d theta`` with respect to the
     constants ``names`` at ``values``, and the solver status of the simulation (a
     :class:`muscle_jax.status.SolverStatus` naming the first failing trial by id), from one
     compiled forward-mode pass (one tangent per constant), compiled once per model, constants
-    named, batch shapes, ``dt`` and ``mesh`` (which splits every batch's trials across its
-    devices, as for the loss)."""
+    named, batch shapes, ``dt``, ``mesh`` (which splits every batch's trials across its
+    devices, as for the loss) and ``scheme`` (the integration scheme,
+    :func:`muscle_jax.simulate`)."""
     theta = jnp.asarray(values, float)
     forces, res, J, records = _simulate_with_jacobian(
-        theta, params, anonymous(batches), model=model, names=tuple(names), dt=dt, mesh=mesh
+        theta,
+        params,
+        anonymous(batches),
+        model=model,
+        names=tuple(names),
+        dt=dt,
+        mesh=mesh,
+        scheme=scheme,
     )
     labels = [[f"trial {i}" for i in b.ids] for b in batches]
     status = first_failure([solver_status(r, ids) for r, ids in zip(records, labels, strict=True)])
     return forces, np.asarray(gather(res)), np.asarray(gather(J)), status
 
 
-@partial(jax.jit, static_argnames=("model", "names", "dt", "mesh"))
-def _simulate_with_jacobian(theta, params, batches, *, model, names, dt, mesh):
+@partial(jax.jit, static_argnames=("model", "names", "dt", "mesh", "scheme"))
+def _simulate_with_jacobian(theta, params, batches, *, model, names, dt, mesh, scheme):
     def outputs(th):
         values = dict(zip(names, th, strict=True))
         simulated = [
-            predict(model, params, b, values, dt=dt, mesh=mesh, with_status=True) for b in batches
+            predict(model, params, b, values, dt=dt, mesh=mesh, with_status=True, scheme=scheme)
+            for b in batches
         ]
         forces = [F for F, _ in simulated]
         return (forces, residuals_of(batches, forces)), [record for _, record in simulated]
