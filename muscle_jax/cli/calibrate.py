@@ -25,6 +25,7 @@ from muscle_jax.budget import dataset_budget
 from muscle_jax.cli.options import (
     REFERENCE_DATA,
     add_cores,
+    add_scheme,
     check_request,
     command_line,
     finite_tree,
@@ -74,6 +75,7 @@ def add_parser(commands) -> None:
     )
     parser.add_argument("--force", action="store_true", help="overwrite earlier results")
     parser.add_argument("--json", action="store_true", help="print calibration.json on stdout too")
+    add_scheme(parser, unset='the pipeline\'s "scheme"')
     add_cores(parser)
 
 
@@ -113,6 +115,7 @@ def calibration_document(
             "data": data,
             "command": command,
             "dt_s": pipeline.dt_s,
+            "scheme": pipeline.scheme,
             "base_params": pipeline.params,
             "stages": [stage_document(s) for s in result.stages],
             "parameters": params_to_values(result.params),
@@ -135,7 +138,8 @@ def report_text(doc: dict) -> str:
         f"# Calibration of {doc['model'].upper()}",
         "",
         f"`{doc['command']}`: pipeline `{shown(doc['pipeline'])}`, data `{shown(doc['data'])}`, "
-        f"dt {doc['dt_s']:g} s, starting from `{shown(doc['base_params'])}`.",
+        f"dt {doc['dt_s']:g} s, scheme {doc['scheme']}, starting from "
+        f"`{shown(doc['base_params'])}`.",
     ]
     for i, stage in enumerate(doc["stages"], start=1):
         lines += ["", f"## Stage {i}: {stage['name']}", ""]
@@ -164,6 +168,8 @@ def report_text(doc: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     pipeline = load_pipeline(args.pipeline)
+    if args.scheme is not None:
+        pipeline = dataclasses.replace(pipeline, scheme=args.scheme)
     model = args.model or pipeline.model
     data_dir = args.data if args.data is not None else REFERENCE_DATA
     dataset = load_dataset(data_dir)
@@ -219,6 +225,7 @@ def run(args: argparse.Namespace) -> int:
             "synthetic_data": dataset.synthetic,
             "trials": list(final.trials),
             "dt_s": pipeline.dt_s,
+            "scheme": pipeline.scheme,
             "free": sorted({n for s in result.stages for n in s.free}),
             "rmse_N": doc["rmse_N"],
             "converged": doc["converged"],
@@ -231,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
         dataclasses.replace(dataset, trials=used),
         pipeline.dt_s,
         device_mesh,
+        pipeline.scheme,
     )
     title = (
         f"{model.upper()} calibrated on {shown(Path(data_dir).name)}, stage {final.name!r}: "

@@ -46,6 +46,7 @@ from muscle_jax.cli.compare_report import (
 )
 from muscle_jax.cli.options import (
     add_cores,
+    add_scheme,
     check_request,
     command_line,
     mesh,
@@ -152,6 +153,7 @@ def add_parser(commands) -> None:
     parser.add_argument("--out", type=path_arg, metavar="DIR", help="output folder (out/compare)")
     parser.add_argument("--force", action="store_true", help="overwrite earlier results")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    add_scheme(parser, unset='the pipeline\'s "scheme"; backward_euler for the default pipeline')
     add_cores(parser)
 
 
@@ -192,7 +194,8 @@ def _folds(args: argparse.Namespace) -> tuple[list[Fold], list[Dataset], str]:
 
 def _fold_pipelines(args: argparse.Namespace, folds: Sequence[Fold]) -> dict[str, Pipeline]:
     """The pipeline of each fold: the file's, or the default built from that fold's training
-    trials (:func:`fitting.compare.default_pipeline`), starting from ``--params`` if given."""
+    trials (:func:`fitting.compare.default_pipeline`), starting from ``--params`` and with the
+    scheme ``--scheme`` where they are given."""
     file = load_pipeline(args.pipeline) if args.pipeline is not None else None
     out = {}
     for fold in folds:
@@ -202,6 +205,8 @@ def _fold_pipelines(args: argparse.Namespace, folds: Sequence[Fold]) -> dict[str
             pipeline = dataclasses.replace(file, params=args.params)
         else:
             pipeline = file
+        if args.scheme is not None:
+            pipeline = dataclasses.replace(pipeline, scheme=args.scheme)
         out[fold.name] = pipeline
     return out
 
@@ -352,6 +357,7 @@ def run(args: argparse.Namespace) -> int:
                     "target": model,
                     "trials": [t.id for t in fold.train.trials],
                     "dt_s": pipelines[fold.name].dt_s,
+                    "scheme": pipelines[fold.name].scheme,
                     "free": sorted({n for s in result.stages for n in s.free}),
                 },
             )

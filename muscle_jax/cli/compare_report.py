@@ -198,6 +198,7 @@ def comparison_document(
                 if p.start_summary
             },
             "dt_s": first.dt_s,
+            "scheme": first.scheme,
             "window_s": comparison.window_s,
             "synthetic": any(d.synthetic for d in datasets),
             "constants": {
@@ -223,7 +224,8 @@ def _pipeline_lines(pipelines: dict[str, Pipeline]) -> list[str]:
         text = [
             f"- {shown(pipeline.source)}"
             + (f" ({fold})" if len(pipelines) > 1 else "")
-            + f": starting from {start or f'`{shown(pipeline.params)}`'}, dt {pipeline.dt_s:g} s:"
+            + f": starting from {start or f'`{shown(pipeline.params)}`'}, dt {pipeline.dt_s:g} s, "
+            f"scheme {pipeline.scheme}:"
         ]
         for name, value in pipeline.start.items():
             how = pipeline.start_sources.get(name, "")

@@ -19,6 +19,7 @@ from muscle_jax.cli.options import (
     add_cores,
     add_dataset_options,
     add_model_and_params,
+    add_scheme,
     check_request,
     command_line,
     data_and_params,
@@ -86,6 +87,7 @@ def add_parser(commands) -> None:
         "then xi_ec)",
     )
     parser.add_argument("--dt", type=float, default=DEFAULT_DT, metavar="S", help="time step (s)")
+    add_scheme(parser)
     parser.add_argument(
         "--out", type=path_arg, metavar="DIR", help="output folder (out/fit-<model>)"
     )
@@ -158,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
         "progress": sys.stderr.isatty(),
         "resume": args.resume,
         "mesh": device_mesh,
+        "scheme": args.scheme,
     }
     # Without --resume the fit reads no file: its only file I/O is writing the checkpoint.
     with contextlib.nullcontext() if args.resume else writing():
@@ -188,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "recipe": args.recipe,
         "dt_s": args.dt,
+        "scheme": args.scheme,
         "trials": trials,
     }
     doc = fit_document(result, data=str(data_dir), command=command, extra=extra)
@@ -197,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         "synthetic_data": dataset.synthetic,
         "trials": trials,
         "dt_s": args.dt,
+        "scheme": args.scheme,
         "free": list(result.free),
         "loss": result.loss,
         "rmse_N": result.rmse_N,
@@ -216,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
         dataclasses.replace(dataset, trials=used),
         args.dt,
         device_mesh,
+        args.scheme,
     )
     title = f"{args.model.upper()} fit to {shown(Path(data_dir).name)}: RMSE {result.rmse_N:.4f} N"
     files = target.write(

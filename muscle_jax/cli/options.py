@@ -154,13 +154,18 @@ def check_request(args: argparse.Namespace, request: budget.Budget) -> None:
     budget.check_budget(request, limits(args))
 
 
-def add_scheme(parser: argparse.ArgumentParser) -> None:
-    """``--scheme``: the integration scheme of the CE step (:data:`muscle_jax.schemes.SCHEMES`)."""
+def add_scheme(parser: argparse.ArgumentParser, unset: str | None = None) -> None:
+    """``--scheme``: the integration scheme of the CE step (:data:`muscle_jax.schemes.SCHEMES`),
+    :data:`~muscle_jax.schemes.DEFAULT_SCHEME` when not given; or, with ``unset`` (where the
+    command takes the scheme from a file when it is not given, such as "the pipeline's"), ``None``
+    when not given, the help saying ``unset``."""
     parser.add_argument(
         "--scheme",
         choices=SCHEMES,
-        default=DEFAULT_SCHEME,
-        help="integration scheme of the CE step (docs/numerics.md; default %(default)s)",
+        default=DEFAULT_SCHEME if unset is None else None,
+        help="integration scheme of the CE step (docs/numerics.md; default "
+        + ("%(default)s" if unset is None else unset)
+        + ")",
     )
 
 

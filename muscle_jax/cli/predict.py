@@ -46,6 +46,7 @@ from muscle_jax.cli.options import (
     add_cores,
     add_dataset_options,
     add_model_and_params,
+    add_scheme,
     check_request,
     command_line,
     data_and_params,
@@ -61,6 +62,7 @@ from muscle_jax.files import display_path, write_text_atomic
 from muscle_jax.models import Params
 from muscle_jax.params import params_provenance
 from muscle_jax.plotting import plot_fit, save_figure
+from muscle_jax.schemes import DEFAULT_SCHEME, SCHEMES
 from muscle_jax.simulate import DEFAULT_DT
 
 #: The files the command writes into its output folder for every dataset (for work loops,
@@ -92,6 +94,11 @@ def add_parser(commands) -> None:
         metavar="S",
         help="time step (s; default: the dt_s a fit recorded in its params.json, given as "
         f"--params, else {DEFAULT_DT:g})",
+    )
+    add_scheme(
+        parser,
+        unset=f"the scheme a fit recorded in its params.json, given as --params, else "
+        f"{DEFAULT_SCHEME}",
     )
     parser.add_argument(
         "--out", type=path_arg, metavar="DIR", help="output folder (out/predict-<model>)"
@@ -135,11 +142,17 @@ def add_parser(commands) -> None:
 
 
 def dataset_traces(
-    model: str, params: Params, data: Dataset, dt: float, device_mesh: Mesh | None = None
+    model: str,
+    params: Params,
+    data: Dataset,
+    dt: float,
+    device_mesh: Mesh | None = None,
+    scheme: str = DEFAULT_SCHEME,
 ):
-    """Trial ids, and time (s), measured and simulated force (N) of each trial, by id; raises
-    :class:`~muscle_jax.errors.SolverError` where a trial's simulation is not solved."""
-    traces = predict_trials(model, params, data, dt, device_mesh)
+    """Trial ids, and time (s), measured and simulated force (N) of each trial, by id, simulated
+    by ``scheme``; raises :class:`~muscle_jax.errors.SolverError` where a trial's simulation is
+    not solved."""
+    traces = predict_trials(model, params, data, dt, device_mesh, scheme)
     require_solved(traces.status)
     return [t.id for t in data.trials], traces.time, traces.measured, traces.predicted
 
@@ -202,6 +215,28 @@ def time_step(args: argparse.Namespace) -> float:
     return args.dt
 
 
+def scheme_of(args: argparse.Namespace) -> str:
+    """``--scheme``, or else the ``scheme`` that the ``--params`` file's provenance records (the
+    scheme a fit was made with, as :func:`time_step` takes its ``dt_s``), or else
+    :data:`~muscle_jax.schemes.DEFAULT_SCHEME`. A ``--scheme`` other than the recorded one is
+    warned about on stderr; a recorded one that is no scheme is refused in one line."""
+    recorded = None if args.params is None else params_provenance(args.params).get("scheme")
+    if recorded is not None and recorded not in SCHEMES:
+        raise UsageError(
+            f"--params {args.params}: its provenance records the scheme {recorded!r}, which is "
+            f"none of {list(SCHEMES)}; give --scheme"
+        )
+    if args.scheme is None:
+        return DEFAULT_SCHEME if recorded is None else recorded
+    if recorded is not None and args.scheme != recorded:
+        print(
+            f"{PROG}: warning: --params {args.params} was fitted with scheme {recorded}; with "
+            f"--scheme {args.scheme} the RMSE is not the fit's",
+            file=sys.stderr,
+        )
+    return args.scheme
+
+
 def _analysis_options(args: argparse.Namespace) -> dict:
     return {
         "cycles": parse_cycles(args.cycles),
@@ -253,6 +288,7 @@ def analysis_writers(
 def run(args: argparse.Namespace) -> int:
     data_dir, dataset, params_name, params = data_and_params(args)
     dt = time_step(args)
+    scheme = scheme_of(args)
     out = args.out if args.out is not None else Path("out") / f"predict-{args.model}"
     what = f"predict of {len(dataset.trials)} trial(s)"
     check_request(args, dataset_budget(dataset, dt=dt, what=what))
@@ -271,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
         names += [f"workloop-{i}.png" for i, a in analysed.items() if a.workloop is not None]
     target = claim_out(args, out, names, command_inputs(args, dataset))
     device_mesh = mesh(args, len(dataset.trials))
-    traces = predict_trials(args.model, params, dataset, dt, device_mesh)
+    traces = predict_trials(args.model, params, dataset, dt, device_mesh, scheme)
     require_solved(traces.status)
     ids, time, measured, simulated = (
         [t.id for t in dataset.trials],
@@ -309,6 +345,7 @@ def run(args: argparse.Namespace) -> int:
             "window_s": args.window,
             "n_samples": int(err.size),
             "dt_s": dt,
+            "scheme": scheme,
             "command": command_line(args),
         }
     )
