@@ -11,6 +11,7 @@ import copy
 import dataclasses
 import io
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,13 +21,15 @@ from fitting import compare as compare_lib
 from fitting import fit, make_batches
 from fitting import loss as loss_module
 from fitting.loss import weighted_loss
-from fitting.pipeline import PipelineError, parse_pipeline
+from fitting.pipeline import PipelineError, check_pipeline, load_pipeline, parse_pipeline
 from muscle_jax import cli
 from muscle_jax.datasets import select_trials
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.params import params_document, with_values
 
 DT = 1e-3
+#: The shipped pipeline files.
+PIPELINES = Path(__file__).resolve().parents[1] / "data" / "pipelines"
 #: 0.137 s trials: a length no other test uses, so that every compiled function of the fits
 #: below is traced here (where the recorder sees its scheme) rather than taken from JAX's cache.
 SAMPLES = 137
@@ -224,3 +227,16 @@ def test_compare_predicts_with_the_pipelines_scheme(folder, monkeypatch):
     with pytest.raises(MuscleJaxError, match="stopped"):
         compare_lib.compare_models(pipeline, [compare_lib.Fold("test", train, test)], ["mh"])
     assert seen == ["sdirk2"]
+
+
+def test_the_shipped_pipelines_parse_with_their_schemes():
+    shipped = load_pipeline(PIPELINES / "cat_soleus.json")
+    fast = load_pipeline(PIPELINES / "cat_soleus_fast.json")
+    assert (shipped.scheme, shipped.dt_s) == ("backward_euler", 1e-3)
+    assert (fast.scheme, fast.dt_s) == ("sdirk2", 1e-2)
+    assert [s.optimizer for s in fast.stages] == ["lbfgs", "lm"]
+    # the same stages, trials and MH constants as the shipped file
+    for a, b in zip(shipped.stages, fast.stages, strict=True):
+        assert (a.name, a.trials, a.free_for("mh")) == (b.name, b.trials, b.free_for("mh"))
+    with pytest.raises(PipelineError, match="'free' gives no constants for model 'ed'"):
+        check_pipeline(fast, "ed")
