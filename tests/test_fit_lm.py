@@ -249,7 +249,7 @@ def _toy_run(monkeypatch, clean, z_star, nan_where, toy_dt, steps=60):
     transform = make_transform(FREE, values)
     z0 = transform.to_z(values)
 
-    def toy(model, params, batches, values, *, dt, mesh):
+    def toy(model, params, batches, values, *, dt, mesh, scheme):
         import jax.numpy as jnp
 
         z = jnp.log(-jnp.stack([values[n] for n in FREE]))
