@@ -14,7 +14,7 @@ import pytest
 
 import muscle_jax as mj
 from fitting import design as fd
-from fitting.design_check import check, fill, simulated_forces
+from fitting.design_check import Check, check, fill, simulated_forces
 from fitting.design_space import LONGEST_S, SHORTEST_S, _isokinetic, most_design_samples
 from fitting.loss import make_batches
 from fitting.uncertainty import gauss_newton
@@ -210,25 +210,57 @@ def test_bad_input_is_refused(setting):
         fd.protocol_of({"kind": "jump"})
 
 
-def test_cli_prints_the_contract_and_writes_the_files(tmp_path, capsys):
+def test_cli_prints_the_contract_and_writes_the_files(tmp_path, capsys, monkeypatch):
+    """The command's JSON, files and ``--check`` fields. The check's fits themselves are
+    tested in :func:`test_check_realises_the_predicted_stderr`; here a stand-in records what
+    the command asks of it (the reference's 14 long protocols would take a minute to fit)."""
+    from muscle_jax.cli import design as design_cli
     from muscle_jax.cli import main
 
+    calls = []
+
+    def stand_in(model, params, protocols, free, *, repeats, noise_N, seed, dt):
+        calls.append((model, len(protocols), tuple(free), repeats, noise_N, seed, dt))
+        k = len(calls)
+        return Check(
+            stderr={n: 0.001 * k * (i + 1) for i, n in enumerate(free)},
+            estimates=np.zeros((repeats, len(free))),
+            converged=repeats - k + 1,
+            steps=[2 + k] * repeats,
+            messages=["converged"] + ["stopped: steps"] * (repeats - 1),
+            each_converged=[True] + [False] * (repeats - 1),
+            seconds=[0.5 * k] * repeats,
+        )
+
+    monkeypatch.setattr(design_cli, "check", stand_in)
     out = tmp_path / "design"
     argv = ["design", "--model", "mh", "--free", ",".join(NAMES), "--trials", "2"]
     argv += ["--candidates", "4", "--dt", str(DT), "--cores", "1", "--out", str(out), "--json"]
-    assert main([*argv, "--check", "2", "--no-cache"]) == 0
+    assert main([*argv, "--check", "2", "--seed", "3", "--no-cache"]) == 0
     doc = json.loads(capsys.readouterr().out)
     keys = {"model", "free", "chosen", "predicted_stderr", "reference_stderr"}
     keys |= {"predicted_correlation", "reference_correlation", "seconds"}
     keys |= {"realised_stderr", "realised_reference_stderr"}
     assert keys <= set(doc)
-    # Each fit of the check: its trial points, whether it converged and why it stopped.
-    for stops, converged in (("stops", "converged"), ("reference_stops", "reference_converged")):
-        fits = doc["check"][stops]
-        assert len(fits) == 2 and sum(f["converged"] for f in fits) == doc["check"][converged]
-        for f in fits:
-            assert 1 <= f["steps"] <= 30 and f["seconds"] > 0
-            assert f["message"].startswith("converged") == f["converged"]
+    # the chosen design first (its 2 trials), then the reference (the paper's 14 protocols),
+    # each with its own seed
+    assert calls == [
+        ("mh", 2, NAMES, 2, doc["noise_N"], 3, DT),
+        ("mh", 14, NAMES, 2, doc["noise_N"], 4, DT),
+    ]
+    for k, (realised, stops, converged) in enumerate(
+        (
+            ("realised_stderr", "stops", "converged"),
+            ("realised_reference_stderr", "reference_stops", "reference_converged"),
+        ),
+        start=1,
+    ):
+        assert doc[realised] == {n: 0.001 * k * (i + 1) for i, n in enumerate(NAMES)}
+        assert doc["check"][converged] == 3 - k
+        assert doc["check"][stops] == [
+            {"steps": 2 + k, "converged": True, "message": "converged", "seconds": 0.5 * k},
+            {"steps": 2 + k, "converged": False, "message": "stopped: steps", "seconds": 0.5 * k},
+        ]
     for name in NAMES:
         assert 0 < doc["realised_stderr"][name] < float("inf")
         assert 0 < doc["realised_reference_stderr"][name] < float("inf")
