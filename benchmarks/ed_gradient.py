@@ -1,0 +1,81 @@
+"""ED value-and-gradient over its forward pass at the batches of issue 15's target (16 and 1024).
+
+    python benchmarks/ed_gradient.py [--batches 16 1024] [--budget S] [--cores N] [--out FILE]
+
+The same measurement as ``run.py``'s ``bench_gradient`` for the ED model alone, at any batch:
+the fitting loss over ``n`` isokinetic contractions (``run.gradient_dataset``, 0.35 s, the MH
+model's force plus noise), with ED's free constants ``A, B, C, D, xi_ec`` (``run.FREE``), in
+reverse mode (what ``fitting.gradients`` takes for 5 free constants), timed by
+``run._gradient_cost`` (after compilation, minimum of at least 3 calls and until ``--budget``
+seconds). As in ``run.py``, the batch is split across the CPU devices where
+``muscle_jax.sharding.split_mesh`` splits it. Prints one JSON document (machine, load average
+from ``os.getloadavg`` before and after each batch, and per batch the loss and value-and-gradient
+seconds and their ratio) and writes it to ``FILE`` if given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+from pathlib import Path
+
+import jax
+import run as bench
+
+import fitting
+import muscle_jax as mj
+from muscle_jax.files import write_text_atomic
+from muscle_jax.sharding import split_mesh
+
+MODEL = "ed"
+
+
+def measure(batch: int, budget_s: float) -> dict:
+    """Loss and value-and-gradient seconds of ED's fitting loss over ``batch`` contractions."""
+    load_before = os.getloadavg()
+    params = mj.load_params(None, model=MODEL)
+    batches = fitting.make_batches(bench.gradient_dataset(batch), params)
+    mesh = split_mesh(batch) if len(jax.devices()) > 1 else None
+    cost = bench._gradient_cost(MODEL, params, batches, budget_s, mesh, "reverse")
+    return {
+        "batch": batch,
+        "devices": 1 if mesh is None else len(jax.devices()),
+        "load_before": load_before,
+        "load_after": os.getloadavg(),
+        "forward_s": cost["loss_s"]["min_s"],
+        "value_and_grad_s": cost["value_and_grad_s"]["min_s"],
+        "ratio": cost["ratio"],
+        "detail": cost,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batches", type=int, nargs="+", default=[16, 1024])
+    parser.add_argument("--budget", type=float, default=2.0, help="seconds per timed figure")
+    parser.add_argument("--cores", type=int, default=None, help="JAX CPU devices (default: all)")
+    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    args = parser.parse_args()
+    mj.use_cpu_cores(args.cores)
+    results = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "machine": bench.machine(),
+        "model": MODEL,
+        "free": list(bench.FREE[MODEL]),
+        "batches": [],
+    }
+    for batch in args.batches:
+        entry = measure(batch, args.budget)
+        bench.log(f"batch {batch}: {entry['ratio']:.2f} x the forward time")
+        results["batches"].append(entry)
+    document = json.dumps(results, indent=2, allow_nan=False) + "\n"
+    if args.out is not None:
+        write_text_atomic(args.out, document)
+    sys.stdout.write(document)
+
+
+if __name__ == "__main__":
+    main()
