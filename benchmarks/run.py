@@ -300,13 +300,23 @@ def _loss(model: str, params: mj.Params, mesh, x: jax.Array, batches: list) -> j
 
 def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float, mesh, mode):
     """Loss value and value-and-gradient times of one model in gradient ``mode``
-    (:mod:`fitting.gradients`), and their ratio."""
+    (:mod:`fitting.gradients`), and their ratio.
+
+    Both are compiled with the batches as arguments, as ``fitting.fit`` compiles its loss and
+    gradient: folded into the program as constants, they let XLA settle each step's choice of
+    SEE path (``models.base.square_see``) at compile time, which made the value and gradient
+    13 % cheaper than with the batches passed, and the ratio over the loss alone (passed) 14 %
+    lower than like for like (docs/numerics.md, "Gradient modes").
+    """
     x = jax.numpy.asarray([params_to_values(params)[name] for name in FREE[model]])
     f_value, compile_value = compile_aot(partial(_loss, model, params, mesh), x, batches)
-    vg = value_and_grad(lambda y: _loss(model, params, mesh, y, batches), mode)
-    f_grad, compile_grad = compile_aot(vg, x)
+
+    def vg(y, b):
+        return value_and_grad(lambda z: _loss(model, params, mesh, z, b), mode)(y)
+
+    f_grad, compile_grad = compile_aot(vg, x, batches)
     forward = repeat(partial(f_value, x, batches), budget_s)
-    both = repeat(partial(f_grad, x), budget_s)
+    both = repeat(partial(f_grad, x, batches), budget_s)
     return {
         "mode": gradient_mode(mode, len(x)),
         "loss_s": forward,
