@@ -304,9 +304,10 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
 
     Both are compiled with the batches as arguments, as ``fitting.fit`` compiles its loss and
     gradient: folded into the program as constants, they let XLA settle each step's choice of
-    SEE path (``models.base.square_see``) at compile time, which made the value and gradient
-    13 % cheaper than with the batches passed, and the ratio over the loss alone (passed) 14 %
-    lower than like for like (docs/numerics.md, "Gradient modes").
+    SEE path (``models.base.square_see``) at compile time, which made ED's value and gradient
+    14 % cheaper than with the batches passed at batch 16 and 28 % at batch 1024, and so its
+    ratio over the loss (passed) as much lower than like for like (docs/numerics.md, "ED's
+    reverse-mode cost against the target of 4").
     """
     x = jax.numpy.asarray([params_to_values(params)[name] for name in FREE[model]])
     f_value, compile_value = compile_aot(partial(_loss, model, params, mesh), x, batches)
