@@ -224,7 +224,9 @@ def _ids(trials: Sequence[Trial]) -> tuple[str, ...]:
     return tuple(t.id for t in trials)
 
 
-def default_pipeline(dataset: Dataset, *, params: str | None = None, steps: int = 100) -> Pipeline:
+def default_pipeline(
+    dataset: Dataset, *, params: str | None = None, steps: int = 100, history_steps: int = 300
+) -> Pipeline:
     """A pipeline for any dataset, built from its trials' kinds (:func:`trial_kind`):
 
     1. ``elements`` (H) on the isometric and passive trials: ``F_o``, ``l_osee``, ``tau_rise``,
@@ -239,7 +241,10 @@ def default_pipeline(dataset: Dataset, *, params: str | None = None, steps: int 
        ``fv_b_ec`` stays fixed, since freeing it lets the branch become a step that the
        simulation of a stretch does not solve, docs/compare.md).
 
-    The fit starts from ``params`` (a built-in name or a file) where given, else from the
+    The element stage runs at most ``steps`` L-BFGS steps, the history stage ``history_steps``
+    (ED's four amplitudes took more than 100 on two of the three folds of the cat soleus 3 mm/s
+    file split by amplitude; a fit that converges sooner stops there). The fit starts from
+    ``params`` (a built-in name or a file) where given, else from the
     constants :func:`fitting.start.starting_constants` finds for the dataset (the set its muscle
     names, or the rat medial gastrocnemius scaled to the recordings). The time step is
     :data:`DEFAULT_DT_S`, or the shortest sample interval where that is shorter. Raises
@@ -280,7 +285,7 @@ def default_pipeline(dataset: Dataset, *, params: str | None = None, steps: int 
     if eccentric:
         history["h"] = ECCENTRIC["h"]
     active = of("isometric", "stretch", "shortening", "workloop", "other")
-    stages.append(PipelineStage("history", _ids(active), history, steps=steps))
+    stages.append(PipelineStage("history", _ids(active), history, steps=history_steps))
     # the sample interval of each trial (s); 1 ms unless a trial is sampled faster (a time
     # column's rounding leaves 1 ms as 0.000999..., which is not shorter)
     intervals = [float(np.median(np.diff(t.protocol.time))) for t in dataset.trials]

@@ -267,6 +267,35 @@ def test_mh_equals_calibrate_by_hand_and_an_independent_simulation(compared, dat
     )
 
 
+def test_each_calibration_stage_and_its_convergence_are_reported(compared, data):
+    """Two Adam steps per stage do not converge: compare.json lists every stage as the
+    calibration run by hand ends it, report.md and stderr say which stopped short."""
+    doc, out, stderr = compared
+    train = mj.load_dataset(data / "train")
+    expected = []
+    for model in ("h", "mh", "mh_permanent", "ed"):
+        result = calibrate(load_pipeline(data / "pipeline.json"), train, model=model)
+        for stage in result.stages:
+            fit = stage.result
+            expected.append((model, stage.name, fit.steps, fit.converged, fit.message))
+    rows = [
+        (r["model"], r["stage"], r["steps"], r["converged"], r["message"])
+        for r in doc["calibration"]
+    ]
+    assert rows == expected
+    for r in doc["calibration"]:
+        assert r["fold"] == "test" and r["rmse_N"] > 0 and r["seconds"] >= 0
+    missed = [f"test: {m} {s!r}" for m, s, _, converged, _ in expected if not converged]
+    assert missed  # the check below can fail
+    report = (out / "report.md").read_text()
+    assert f"**Not converged:** {'; '.join(missed)}." in report
+    (warning,) = [line for line in stderr.splitlines() if "warning" in line]
+    assert warning.startswith(
+        f"muscle-jax: warning: {len(missed)} calibration stage(s) stopped without converging "
+        f"({'; '.join(missed)})"
+    )
+
+
 def test_an_unsolved_prediction_is_refused_and_nothing_written(data, tmp_path, monkeypatch):
     real = compare_lib.predict_trials
     unsolved = SolverStatus(False, 1, "trial stretch_20", 0.125, 0.5, False)

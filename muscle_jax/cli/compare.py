@@ -43,6 +43,7 @@ from muscle_jax.cli.compare_report import (
     tests_csv,
     traces_csv,
     trial_row,
+    unconverged,
 )
 from muscle_jax.cli.options import (
     add_cores,
@@ -363,6 +364,14 @@ def run(args: argparse.Namespace) -> int:
             )
             writers[_params_name(fold.name, model, len(folds), k)] = _text_writer(text)
     files = target.write(writers)
+    missed = unconverged(doc["calibration"])
+    if missed:
+        print(
+            f"muscle-jax: warning: {len(missed)} calibration stage(s) stopped without converging "
+            f"({'; '.join(missed)}): those models are scored with constants short of their "
+            "fit's minimum (report.md, 'Not converged'); more steps need a --pipeline",
+            file=sys.stderr,
+        )
     if args.json:
         print(json.dumps(doc))
     else:

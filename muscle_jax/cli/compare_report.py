@@ -8,6 +8,7 @@ import csv
 import io
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -134,6 +135,42 @@ def fmt(value, digits: int = 4) -> str:
     return f"{value:.{digits}f}" if abs(value) < 1e5 else f"{value:.6g}"
 
 
+def calibration_rows(comparison: Comparison) -> list[dict]:
+    """Every calibration stage of every fold and model, in order: its model, free constants,
+    trial points or steps, whether the fit converged and why it stopped, its RMSE on its
+    training trials (N) and its time (s); a skipped stage with why (``skipped``)."""
+    rows = []
+    for (fold, model), result in comparison.calibrations.items():
+        for stage in result.stages:
+            row: dict[str, Any] = {"fold": fold, "model": model, "stage": stage.name}
+            if stage.result is None:
+                rows.append({**row, "skipped": stage.skipped})
+                continue
+            fit = stage.result
+            rows.append(
+                {
+                    **row,
+                    "fitted_with": stage.model,
+                    "free": list(stage.free),
+                    "steps": fit.steps,
+                    "converged": fit.converged,
+                    "message": fit.message,
+                    "rmse_N": fit.rmse_N,
+                    "seconds": fit.seconds,
+                }
+            )
+    return rows
+
+
+def unconverged(rows: Sequence[dict]) -> list[str]:
+    """``fold: model stage`` of each calibration stage that ran and did not converge."""
+    return [
+        f"{r['fold']}: {r['model']} {r['stage']!r}"
+        for r in rows
+        if "skipped" not in r and not r["converged"]
+    ]
+
+
 def comparison_document(
     comparison: Comparison,
     pipelines: dict[str, Pipeline],
@@ -197,6 +234,7 @@ def comparison_document(
                 for fold, p in pipelines.items()
                 if p.start_summary
             },
+            "calibration": calibration_rows(comparison),
             "dt_s": first.dt_s,
             "scheme": first.scheme,
             "window_s": comparison.window_s,
@@ -257,6 +295,35 @@ def _fold_trials(fold: dict, part: str, folds: int) -> str:
     return ids if folds == 1 else f"{fold['name']}: {ids}"
 
 
+def _calibration_lines(rows: Sequence[dict]) -> list[str]:
+    """The calibration stages as a table, with a warning first where a fit did not converge."""
+    lines = []
+    missed = unconverged(rows)
+    if missed:
+        lines += [
+            f"**Not converged:** {'; '.join(shown(m) for m in missed)}. These fits stopped short "
+            "of their minimum (at the steps the pipeline allows), so the scores of their models "
+            "are of constants that a longer fit would improve on the training trials; give a "
+            "pipeline with more steps (--pipeline) before reading them as the model's best.",
+            "",
+        ]
+    lines += [
+        "| fold | model | stage | fitted with | steps | converged | RMSE on training (N) | s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        head = f"| {shown(r['fold'])} | {LABELS.get(r['model'], r['model'])} | {shown(r['stage'])}"
+        if "skipped" in r:
+            lines.append(f"{head} | skipped: {shown(r['skipped'])} | | | | |")
+            continue
+        converged = "yes" if r["converged"] else f"no: {shown(r['message'])}"
+        lines.append(
+            f"{head} | {r['fitted_with'].upper()} | {r['steps']} | {converged} | "
+            f"{fmt(r['rmse_N'])} | {r['seconds']:.1f} |"
+        )
+    return [*lines, ""]
+
+
 def report_text(
     doc: dict, pipelines: dict[str, Pipeline], datasets: Sequence[Dataset], comparison: Comparison
 ) -> str:
@@ -276,6 +343,7 @@ def report_text(
         "",
         *_pipeline_lines(pipelines),
         "",
+        *_calibration_lines(doc["calibration"]),
         "Held-out trials: "
         + "; ".join(_fold_trials(f, "test", len(doc["folds"])) for f in doc["folds"])
         + ". Trained on: "
