@@ -37,16 +37,14 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Any
 
-import jax
 import numpy as np
+import run as bench
 
 import muscle_jax as mj
 from fitting.loss import make_batches, predict
@@ -73,46 +71,6 @@ REFERENCE = ("sdirk2", 1e-4)
 REFERENCE_CHECK_DT = 5e-5
 #: The documented accuracy of the CE step, a fraction of F_o (docs/numerics.md).
 ACCURACY = 0.0015
-
-
-class CompileTimer:
-    """Seconds JAX spends tracing, lowering and compiling, summed from its monitoring events."""
-
-    EVENTS = frozenset(
-        {
-            "/jax/core/compile/jaxpr_trace_duration",
-            "/jax/core/compile/jaxpr_to_mlir_module_duration",
-            "/jax/core/compile/backend_compile_duration",
-        }
-    )
-
-    def __init__(self):
-        self.seconds = 0.0
-        jax.monitoring.register_event_duration_secs_listener(self._record)
-
-    def _record(self, event: str, duration: float, **_: Any) -> None:
-        if event in self.EVENTS:
-            self.seconds += duration
-
-
-def machine() -> dict:
-    """Platform, CPU count, processor, JAX device and load average (``uptime``)."""
-    processor = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                processor = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "platform": platform.platform(),
-        "cpu_count": os.cpu_count(),
-        "processor": processor,
-        "jax": metadata.version("jax"),
-        "jax_device": str(jax.devices()[0]),
-        "jax_devices": len(jax.devices()),
-    }
 
 
 def uptime() -> str:
@@ -152,7 +110,7 @@ def measured(batches) -> np.ndarray:
     return np.concatenate([np.asarray(b.force)[np.asarray(b.mask) > 0] for b in batches])
 
 
-def run_config(name, start, batches, free, stage, timer: CompileTimer, repeats: int) -> dict:
+def run_config(name, start, batches, free, stage, timer: bench.CompileClock, repeats: int) -> dict:
     """Fit configuration ``name`` once to compile, then ``repeats`` times timed; describe the
     last fit and the fastest time."""
     optimizer, scheme, dt = CONFIGS[name]
@@ -224,7 +182,7 @@ def main(argv=None) -> int:
         return 2
     mj.use_cpu_cores()
     load_before = uptime()
-    timer = CompileTimer()
+    timer = bench.CompileClock()
     pipeline = load_pipeline(PIPELINE)
     dataset = load_dataset(args.data)
     start, elements_s = elements_start(pipeline, dataset, Path(args.start))
@@ -264,7 +222,7 @@ def main(argv=None) -> int:
         "benchmark": "benchmarks/cat_soleus_fit.py",
         "command": " ".join(["python", "benchmarks/cat_soleus_fit.py", *(argv or sys.argv[1:])]),
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-        "machine": machine(),
+        "machine": {**bench.machine(), "jax": metadata.version("jax")},
         "uptime_before": load_before,
         "uptime_after": load_after,
         "pipeline": PIPELINE,
