@@ -204,15 +204,7 @@ def time_step(args: argparse.Namespace) -> float:
     recorded = None if args.params is None else params_provenance(args.params).get("dt_s")
     if isinstance(recorded, bool) or not (isinstance(recorded, int | float) and recorded > 0):
         recorded = None
-    if args.dt is None:
-        return DEFAULT_DT if recorded is None else recorded
-    if recorded is not None and args.dt != recorded:
-        print(
-            f"{PROG}: warning: --params {args.params} was fitted at dt {recorded:g} s; at "
-            f"--dt {args.dt:g} s the RMSE is not the fit's",
-            file=sys.stderr,
-        )
-    return args.dt
+    return _given_or_recorded(args, "at", "dt", args.dt, recorded, DEFAULT_DT, lambda v: f"{v:g} s")
 
 
 def scheme_of(args: argparse.Namespace) -> str:
@@ -226,15 +218,22 @@ def scheme_of(args: argparse.Namespace) -> str:
             f"--params {args.params}: its provenance records the scheme {recorded!r}, which is "
             f"none of {list(SCHEMES)}; give --scheme"
         )
-    if args.scheme is None:
-        return DEFAULT_SCHEME if recorded is None else recorded
-    if recorded is not None and args.scheme != recorded:
+    return _given_or_recorded(args, "with", "scheme", args.scheme, recorded, DEFAULT_SCHEME, str)
+
+
+def _given_or_recorded(args, prep: str, name: str, given, recorded, default, show):
+    """Option ``--name``'s value ``given``, or else ``recorded`` (the ``--params`` file's), or
+    else ``default``; where both are given and differ, a warning on stderr that the RMSE is then
+    not the fit's (``prep``: "at" or "with", ``show``: how a value is written)."""
+    if given is None:
+        return default if recorded is None else recorded
+    if recorded is not None and given != recorded:
         print(
-            f"{PROG}: warning: --params {args.params} was fitted with scheme {recorded}; with "
-            f"--scheme {args.scheme} the RMSE is not the fit's",
+            f"{PROG}: warning: --params {args.params} was fitted {prep} {name} {show(recorded)}; "
+            f"{prep} --{name} {show(given)} the RMSE is not the fit's",
             file=sys.stderr,
         )
-    return args.scheme
+    return given
 
 
 def _analysis_options(args: argparse.Namespace) -> dict:
