@@ -86,6 +86,107 @@ def _advance(decays, history, pieces):
     return jax.tree_util.tree_map(one, decays, history, *(r for r, _, _ in pieces))
 
 
+#: Below this ``|z|``, :func:`psi` sums its power series; at and above it, its recurrence (whose
+#: error grows as ``p! / |z|^p`` eps, at most 48 eps here).
+SERIES_BELOW = 0.5
+#: Terms of that series (the first left out is below ``0.5^12 / 12!``, 5e-13).
+SERIES_TERMS = 12
+
+
+def psi(z, top: int = 3):
+    """``(psi_0(z), ..., psi_top(z))`` with ``psi_p(z) = int_0^1 exp(z x) x^p dx`` for ``z <= 0``,
+    so that ``int_0^L exp(k r) r^p dr = L^(p+1) psi_p(k L)``: the power series ``sum_i z^i / (i!
+    (i + p + 1))`` where ``|z| <`` :data:`SERIES_BELOW`, else the recurrence ``psi_0 = expm1(z) /
+    z``, ``psi_p = (exp(z) - p psi_(p-1)) / z``. Each branch sees only its own arguments, so
+    neither its values nor its gradient can be inf or NaN."""
+    near = jnp.abs(z) < SERIES_BELOW
+    zs = jnp.where(near, z, 0.0)
+    zr = jnp.where(near, -SERIES_BELOW, z)
+    powers = [jnp.ones_like(zs)]
+    for i in range(1, SERIES_TERMS):
+        powers.append(powers[-1] * zs / i)
+    series = [sum(c / (i + p + 1) for i, c in enumerate(powers)) for p in range(top + 1)]
+    e = jnp.exp(zr)
+    recurrence = [jnp.expm1(zr) / zr]
+    for p in range(1, top + 1):
+        recurrence.append((e - p * recurrence[-1]) / zr)
+    return tuple(jnp.where(near, a, b) for a, b in zip(series, recurrence, strict=True))
+
+
+def moments(k, L):
+    """``(M_0, ..., M_3)``, ``M_p = int_0^L exp(k r) r^p dr`` (s^(p+1)), for a decay rate
+    ``k <= 0`` (1/s) and ``L >= 0`` (s)."""
+    return tuple(L ** (p + 1) * value for p, value in enumerate(psi(k * L)))
+
+
+def collocation_polynomial(Q_n, Q_1, Q_2, v_1, u, dt):
+    """F2c's interpolants, in ``r`` (s before the step's end): the coefficients of ``Q(r)``,
+    the quadratic through ``Q_2`` at ``r = 0``, ``Q_1`` at ``(1 - g) h`` and ``Q_n`` at ``h``;
+    and of ``u'(r)`` (mm/s per ``s^p``), ``u`` the CE length change (mm) from ``t_n``, the
+    quadratic through ``u(t_n) = 0``, ``u(t_n + g h) = g h v_1`` and ``u(t_n + h) = u``."""
+    g = GAMMA
+    rho = (1.0 - g) * dt
+    d1 = (Q_1 - Q_2) / rho
+    d2 = ((Q_n - Q_1) / (dt - rho) - d1) / dt
+    beta = (u / dt - v_1) / rho
+    v_end = v_1 + beta * (2.0 - g) * dt
+    return (Q_2, d1 - d2 * rho, d2), (v_end, -2.0 * beta)
+
+
+def collocation_weights(k, dt):
+    """What F2c needs of one filter of decay rate ``k`` (1/s) over a step of ``dt`` seconds,
+    outside the Newton iterations: its :func:`moments` ``M_0 .. M_3``, and the line ``E_0 + E_1
+    r`` with the same integral and first moment as ``exp(k r)`` over the step, the exponential of
+    the part of a step that turns (:func:`collocation_history`); the line is ``exp(k r)`` itself
+    for ``k = 0``."""
+    M = moments(k, dt)
+    E1 = 12.0 * (M[1] - 0.5 * dt * M[0]) / dt**3
+    return M, M[0] / dt - 0.5 * dt * E1, E1
+
+
+def collocation_history(dynamics: Dynamics, p: Params, decayed, weights, Qs, v_1, u, dt):
+    """F2c: every filter at the step's end, ``exp(k h) X_n`` (``decayed``) plus the convolution
+    ``int_0^h exp(k r) Q(r) xi(u'(r)) u'(r) dr / l_oce`` of :func:`collocation_polynomial`'s
+    interpolants (``weights``: every filter's :func:`collocation_weights`).
+
+    ``Q(r) u'(r) = sum_p c_p r^p`` is a cubic, so where the velocity keeps its sign over the step
+    this is ``xi_end sum_p c_p M_p``, exact. Where it turns, at ``r_c`` (``u'(r_c) = 0``), the
+    part ``[0, r_c]`` nearest the step's end has the end's gain and the rest the start's:
+    ``xi_start T + (xi_end - xi_start) N``, ``T`` the whole step's integral and ``N`` the near
+    part's, taken with the line ``E_0 + E_1 r`` for ``exp(k r)``: a polynomial in ``r_c`` (no
+    exponential in the Newton iterations), plus what the line misses of ``T``, in proportion to
+    ``r_c / h``. Exact for the running sum (``k = 0``, where the line is ``exp(k r)``), within
+    ``O((k h)^2)`` of the step's induction for the others; ``N`` is 0 at ``r_c = 0`` and ``T`` at
+    ``r_c = h``, so the history is continuous in ``u`` where a turn enters or leaves the step."""
+    per_l_oce = 1.0 / p.muscle.l_oce
+    (q0, q1, q2), (w0, w1) = collocation_polynomial(*Qs, v_1, u, dt)
+    c = (q0 * w0, q0 * w1 + q1 * w0, q1 * w1 + q2 * w0, q2 * w1)
+    v_end, v_start = w0, w0 + w1 * dt
+    turns = (v_start > 0) != (v_end > 0)
+    safe = jnp.where(turns, w1, -1.0)
+    r_c = jnp.where(turns, jnp.clip(-w0 / safe, 0.0, dt), 0.0)
+
+    def moments_to(r):
+        # int_0^r of c(r') and of r' c(r'): the line's integral is E_0 A + E_1 B for every filter.
+        A = sum(ci * r ** (i + 1) / (i + 1) for i, ci in enumerate(c))
+        B = sum(ci * r ** (i + 2) / (i + 2) for i, ci in enumerate(c))
+        return A, B
+
+    (A, B), (A_h, B_h) = moments_to(r_c), moments_to(dt)
+    xi_end = dynamics.gains(p, v_end * per_l_oce)
+    xi_start = dynamics.gains(p, v_start * per_l_oce)
+
+    def one(x, weight, a, b):
+        M, E0, E1 = weight
+        total = sum(ci * mi for ci, mi in zip(c, M, strict=True))
+        line = E0 * A + E1 * B
+        # What the line misses of the whole step, shared in proportion to r_c: N = T at r_c = h.
+        near = line + (total - E0 * A_h - E1 * B_h) * (r_c / dt)
+        return x + per_l_oce * (b * total + (a - b) * jnp.where(turns, near, total))
+
+    return jax.tree_util.tree_map(one, decayed, weights, xi_end, xi_start)
+
+
 def _held(decays, history, pieces, tau):
     """:func:`_advance` of ``pieces`` followed by a last piece of ``tau`` seconds at zero rate:
     what of F1 or F2 does not depend on the stage's unknown (computed once per stage)."""
@@ -150,18 +251,29 @@ def sdirk2_step(
         start = h2 * v1
         lo2, hi2 = start - v_bound * h1, start + v_bound * h1
 
-        held2 = _held(decays, state.history, [(rate1, h2, h1)], h1)
+        if dynamics.gains is None:
+            held2 = _held(decays, state.history, [(rate1, h2, h1)], h1)
 
-        def history2(v):
-            return _with(held2, weight, dynamics.rates(p, Q2, v * per_l_oce))
+            def history2(u):
+                v = (u - start) / h1
+                return _with(held2, weight, dynamics.rates(p, Q2, v * per_l_oce))
+        else:
+            decayed = jax.tree_util.tree_map(
+                lambda k, x: jnp.exp(k * dt) * x, decays, state.history
+            )
+            Qs = (active_state(m, state.q), Q1, Q2)
+            weights = jax.tree_util.tree_map(lambda k: collocation_weights(k, dt), decays)
+
+            def history2(u):
+                return collocation_history(dynamics, p, decayed, weights, Qs, v1, u, dt)
 
         def force2(u):
             v = (u - start) / h1
-            return dynamics.force(p, Q2, state.l_ce + u, v, history2(v), v_ef2)
+            return dynamics.force(p, Q2, state.l_ce + u, v, history2(u), v_ef2)
 
         u2, r2 = solve_stage(m, l_end, state.l_ce, v1 * dt, lo2, hi2, iterations, force2, square)
         v2 = clamp(u2, lo2, hi2, (u2 - start) / h1)
-        history = dynamics.with_effect(history2(v2), v_ef2)
+        history = dynamics.with_effect(history2(start + v2 * h1), v_ef2)
         return u2, v2, history, jnp.maximum(r1, r2)
 
     if square is None:

@@ -7,6 +7,7 @@ import importlib.util
 import itertools
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +21,15 @@ from muscle_jax.cli import main
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models.base import CLIPPED, SOLVED
 from muscle_jax.params import params_to_values
-from muscle_jax.schemes import GAMMA, _advance, exact_weight
+from muscle_jax.schemes import (
+    GAMMA,
+    SERIES_BELOW,
+    _advance,
+    collocation_history,
+    collocation_weights,
+    exact_weight,
+    psi,
+)
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "baseline_scipy.py"
 _SPEC = importlib.util.spec_from_file_location("baseline_scipy", _PATH)
@@ -58,11 +67,15 @@ def _ratios(errors):
 
 
 def test_sdirk2_is_second_order_against_its_fine_reference(onset):
-    """ED (its CE velocity follows Q's rise): the largest force error falls about 4 times per
-    halving of dt; backward Euler's about 2 times."""
+    """ED (its CE velocity follows Q's rise): the largest force error falls more than 4 times per
+    halving of dt (F2c's quadrature is third order: 5.1 and 5.5 here), within the documented
+    0.15 % ``F_o`` already at 1 ms (the piecewise-constant rates of F2 gave 0.94 %, ratios 4.7
+    and 4.9); backward Euler's about 2 times."""
     fine = _force("ed", onset, FINE_DT)
     errors = [np.max(np.abs(_force("ed", onset, dt) - fine)) for dt in STEPS]
-    assert all(3.0 < r < 5.0 for r in _ratios(errors)), _ratios(errors)
+    assert all(4.5 < r < 8.5 for r in _ratios(errors)), _ratios(errors)
+    F_o = mj.load_params(None, model="ed").muscle.F_o
+    assert errors[0] < 0.0015 * F_o
     be_fine = _force("ed", onset, FINE_DT / 4, "backward_euler")
     be = [np.max(np.abs(_force("ed", onset, dt, "backward_euler") - be_fine)) for dt in STEPS]
     assert all(1.7 < r < 2.5 for r in _ratios(be)), _ratios(be)
@@ -96,20 +109,114 @@ def test_filters_are_exact_for_the_stages_piecewise_constant_rates():
         assert float(exact_weight(k, h)) == pytest.approx(weight, rel=1e-10)
 
 
-def test_gradient_matches_central_differences(onset):
-    """The implicit gradient through both stages, against central differences."""
-    base = mj.load_params(None, model="ed")
-    protocol = mj.Protocol(onset.time[:21], onset.l_m[:21], onset.stimulation[:21], 1e-3)
+def _onset_then_stretch(onset) -> mj.Protocol:
+    """The onset's first 10 ms, then a stretch at 40 mm/s for 10 ms: the CE turns from shortening
+    to lengthening within a step, where F2c splits the step between the gains."""
+    t = onset.time[:21]
+    l_m = onset.l_m[:21] + 40.0 * np.clip(t - 0.01, 0.0, None)
+    return mj.Protocol(t, l_m, onset.stimulation[:21], 1e-3)
 
-    def loss(tau_rise, xi_ec):
+
+def test_the_stretch_turns_the_ce_within_a_step(onset):
+    p = mj.load_params(None, model="ed")
+    v = np.asarray(mj.simulate("ed", p, _onset_then_stretch(onset), dt=5e-4, scheme="sdirk2").v_ce)
+    assert v[10] < 0 < v[-1]
+
+
+@pytest.mark.parametrize(
+    "z", [0.0, -1e-9, -1e-4, -0.3, -SERIES_BELOW, -0.9, -3.0, -30.0, -3000.0, -SERIES_BELOW / 2]
+)
+def test_psi_is_its_integral_on_both_branches(z):
+    """``psi_p(z) = int_0^1 exp(z x) x^p dx`` from the series and from the recurrence, against
+    quadrature, and a finite gradient at the branches' boundary and at 0."""
+    for p, value in enumerate(psi(jnp.float64(z))):
+        ref = quad(lambda x, p=p: math.exp(z * x) * x**p, 0, 1, epsabs=0, epsrel=1e-13)[0]
+        assert float(value) == pytest.approx(ref, rel=1e-12)
+    slope = jax.grad(lambda z: sum(psi(z)))(jnp.float64(z))
+    assert np.isfinite(float(slope))
+
+
+#: Gains for shortening and stretch of the single filter of the F2c checks below.
+XI = (0.6, 1.7)
+
+
+def _f2c_reference(k, x, Qs, v_1, u, h, l_oce):
+    """F2c written out: ``exp(k h) x + int_0^h exp(k (h - s)) Q(s) xi(u'(s)) u'(s) ds / l_oce``
+    with ``Q`` and ``u`` the quadratics through the stage times (NumPy's polyfit), the gain by
+    the sign of ``u'`` at each point, by adaptive quadrature split at the roots of ``u'``."""
+    g = GAMMA
+    Q = np.polyfit([0.0, g * h, h], list(Qs), 2)
+    du = np.polyder(np.polyfit([0.0, g * h, h], [0.0, g * h * v_1, u], 2))
+
+    def integrand(s):
+        v = np.polyval(du, s)
+        return math.exp(k * (h - s)) * np.polyval(Q, s) * (XI[1] if v > 0 else XI[0]) * v
+
+    roots = sorted(r.real for r in np.roots(du) if abs(r.imag) < 1e-12 and 0 < r.real < h)
+    edges = [0.0, *roots, h]
+    value = sum(
+        quad(integrand, a, b, epsabs=0, epsrel=1e-12)[0] for a, b in itertools.pairwise(edges)
+    )
+    return math.exp(k * h) * x + value / l_oce
+
+
+def _f2c(k, x, Qs, v_1, u, h, l_oce):
+    p = SimpleNamespace(muscle=SimpleNamespace(l_oce=l_oce))
+    dynamics = SimpleNamespace(gains=lambda p, v: jnp.where(v > 0, XI[1], XI[0]))
+    weights = collocation_weights(jnp.float64(k), h)
+    return float(collocation_history(dynamics, p, math.exp(k * h) * x, weights, Qs, v_1, u, h))
+
+
+#: A step at stimulation onset: ``Q`` rises sevenfold within it (``Q_n, Q_1, Q_2``).
+ONSET_Q = (0.05, 0.2, 0.35)
+
+
+@pytest.mark.parametrize("k", [0.0, -2.0, -526.0, -4e4])
+@pytest.mark.parametrize("v_1, u", [(30.0, 40e-3), (-30.0, -20e-3)])
+def test_f2c_is_exact_where_the_velocity_keeps_its_sign(k, v_1, u):
+    """Without a turn F2c is the convolution of its interpolants, however stiff the filter."""
+    got = _f2c(k, 0.3, ONSET_Q, v_1, u, 1e-3, 13.0)
+    assert got == pytest.approx(_f2c_reference(k, 0.3, ONSET_Q, v_1, u, 1e-3, 13.0), rel=1e-12)
+
+
+@pytest.mark.parametrize("v_1, u", [(-30.0, 25e-3), (30.0, -5e-3)])
+def test_f2c_splits_a_turning_step_between_the_gains(v_1, u):
+    """A turn within the step: exact for the running sum (``k = 0``, ED's permanent term, which
+    keeps an error for good); for ED's fastest filter at 1 ms (``k h = -0.53``) within 2 % of
+    the step's own induction (the line for ``exp(k r)`` on the near part)."""
+    h, x = 1e-3, 0.3
+    for k, rel in ((0.0, 1e-12), (-2.0, 1e-6), (-526.0, 0.02)):
+        induced = _f2c_reference(k, x, ONSET_Q, v_1, u, h, 13.0) - math.exp(k * h) * x
+        error = _f2c(k, x, ONSET_Q, v_1, u, h, 13.0) - math.exp(k * h) * x - induced
+        assert abs(error) <= rel * abs(induced)
+
+
+@pytest.mark.parametrize("k", [0.0, -526.0, -4e4])
+def test_f2c_is_continuous_where_a_turn_enters_or_leaves_the_step(k):
+    """``u'(h) = 0`` at ``u = h v_1 / (2 - g)`` and ``u'(0) = 0`` at ``u = h v_1 / g``: there the
+    turn reaches the step's end or start, and the history does not jump."""
+    h, v_1, eps = 1e-3, 30.0, 1e-10
+    for u in (h * v_1 / (2 - GAMMA), h * v_1 / GAMMA):
+        left, right = (_f2c(k, 0.3, ONSET_Q, v_1, u + d, h, 13.0) for d in (-eps, eps))
+        slope = abs(_f2c(k, 0.3, ONSET_Q, v_1, u + 1e-6, h, 13.0) - right) / 1e-6
+        assert abs(left - right) <= 4 * eps * slope + 1e-15
+
+
+def test_gradient_matches_central_differences(onset):
+    """The implicit gradient through both stages and a turning step, against central
+    differences."""
+    base = mj.load_params(None, model="ed")
+    protocol = _onset_then_stretch(onset)
+
+    def loss(tau_rise, xi_ec, xi_co):
         p = base._replace(
             muscle=base.muscle._replace(tau_rise=tau_rise),
-            history=base.history._replace(xi_ec=xi_ec),
+            history=base.history._replace(xi_ec=xi_ec, xi_co=xi_co),
         )
         return jnp.sum(mj.simulate("ed", p, protocol, dt=5e-4, scheme="sdirk2").F)
 
-    x = (base.muscle.tau_rise, base.history.xi_ec)
-    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    x = (base.muscle.tau_rise, base.history.xi_ec, base.history.xi_co)
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))
     _, grad = value_and_grad(*x)
     for i, g in enumerate(grad):
         step = 1e-6 * abs(x[i])

@@ -108,12 +108,17 @@ class Dynamics(NamedTuple):
       decays: ``p -> history``: every filter's decay rate ``k`` (1/s, 0 for a running sum).
       with_effect: ``(history, v_ef) -> history``: the history state that records ``v_ef`` as
         the velocity of its effect weighting (MH; the identity for H and ED).
+      gains: ``(p, v_hat) -> history`` or None: for a model whose every rate is ``Q xi(v_hat)
+        v_hat`` with a gain ``xi`` that changes only at ``v_hat = 0`` (ED's ``xi_co, xi_ec``),
+        every filter's gain; the SDIRK scheme then advances the filters by collocation (F2c of
+        :mod:`muscle_jax.schemes`). None: rates of any other form (MH), or no filters (H).
     """
 
     force: Callable[..., jnp.ndarray]
     rates: Callable[..., Any]
     decays: Callable[..., Any]
     with_effect: Callable[..., Any]
+    gains: Callable[..., Any] | None = None
 
 
 class Model(NamedTuple):

@@ -80,8 +80,19 @@ def decays(p: Params) -> EDHistory:
     return EDHistory(c.a, c.b, c.c, 0.0 * c.D)
 
 
+def gains(p: Params, v_hat) -> EDHistory:
+    """Every filter's gain ``xi_j`` at CE velocity ``v_hat``: :func:`rates` is ``Q`` times this
+    times ``v_hat``."""
+    xi = ed_gain(p.history, v_hat)
+    return EDHistory(xi, xi, xi, xi)
+
+
 DYNAMICS = Dynamics(
-    force=ce_force, rates=rates, decays=decays, with_effect=lambda history, v_ef: history
+    force=ce_force,
+    rates=rates,
+    decays=decays,
+    with_effect=lambda history, v_ef: history,
+    gains=gains,
 )
 
 EXPONENTIAL_DECAY = Model("ed", EDConstants, init, step, history_force, DYNAMICS)
