@@ -271,7 +271,9 @@ def sdirk2_step(
             v = (u - start) / h1
             return dynamics.force(p, Q2, state.l_ce + u, v, history2(u), v_ef2)
 
-        u2, r2 = solve_stage(m, l_end, state.l_ce, v1 * dt, lo2, hi2, iterations, force2, square)
+        # Warm start: the velocity linear through v_n and v_1 (at g h) over the step.
+        x0 = dt * (v_n + (v1 - v_n) / (2.0 * g))
+        u2, r2 = solve_stage(m, l_end, state.l_ce, x0, lo2, hi2, iterations, force2, square)
         v2 = clamp(u2, lo2, hi2, (u2 - start) / h1)
         history = dynamics.with_effect(history2(start + v2 * h1), v_ef2)
         return u2, v2, history, jnp.maximum(r1, r2)
