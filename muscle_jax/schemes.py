@@ -38,6 +38,7 @@ sample time; its residual is the larger of the two stages' (a stage that fails m
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -267,14 +268,20 @@ def sdirk2_step(
             def history2(u):
                 return collocation_history(dynamics, p, decayed, weights, Qs, v1, u, dt)
 
-        def force2(u):
+        def force2(u, v_ef=v_ef2):
             v = (u - start) / h1
-            return dynamics.force(p, Q2, state.l_ce + u, v, history2(u), v_ef2)
+            return dynamics.force(p, Q2, state.l_ce + u, v, history2(u), v_ef)
 
         # Warm start: the velocity linear through v_n and v_1 (at g h) over the step.
         x0 = dt * (v_n + (v1 - v_n) / (2.0 * g))
         u2, r2 = solve_stage(m, l_end, state.l_ce, x0, lo2, hi2, iterations, force2, square)
         v2 = clamp(u2, lo2, hi2, (u2 - start) / h1)
+        if dynamics.effect:
+            # The corrector pass (C2): once more, the effect weighting at the v_2 just found.
+            v_ef2 = v2 * per_l_oce
+            force = partial(force2, v_ef=v_ef2)
+            u2, r2 = solve_stage(m, l_end, state.l_ce, u2, lo2, hi2, iterations, force, square)
+            v2 = clamp(u2, lo2, hi2, (u2 - start) / h1)
         history = dynamics.with_effect(history2(start + v2 * h1), v_ef2)
         return u2, v2, history, jnp.maximum(r1, r2)
 

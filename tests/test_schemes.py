@@ -228,6 +228,53 @@ def test_gradient_matches_central_differences(onset):
         assert float(g) == pytest.approx(float(fd), rel=1e-5)
 
 
+def _fig3_fastest_ramp() -> mj.Protocol:
+    """The -60 mm/s ramp of Fig. 3 up to 0.26 s: 150 ms of shortening, its end at 0.2 s and the
+    force's recovery, where MH's effect weighting changes fastest."""
+    muscle = mj.load_params(None, model="mh").muscle
+    full = mj.isokinetic(mj.paper_ramps("fig3")["-60 mm/s"], muscle=muscle)
+    n = int(np.searchsorted(np.asarray(full.time), 0.26))
+    return mj.Protocol(
+        np.asarray(full.time)[:n], np.asarray(full.l_m)[:n], np.asarray(full.stimulation)[:n], 1e-3
+    )
+
+
+def test_mh_corrector_reaches_the_documented_accuracy_at_1_ms():
+    """MH with C2 (stage 2 solved again with the effect weighting at its own velocity): within
+    0.15 % ``F_o`` of SDIRK2 at 1/32 ms at 1 ms (0.10 %; with the weighting lagged to ``v_1``
+    alone, 0.20 %), and first order (the error about halves with the step)."""
+    protocol = _fig3_fastest_ramp()
+    F_o = mj.load_params(None, model="mh").muscle.F_o
+    fine = _force("mh", protocol, 1e-3 / 32)
+    errors = [np.max(np.abs(_force("mh", protocol, dt) - fine)) for dt in (1e-3, 5e-4)]
+    assert errors[0] < 0.0015 * F_o
+    assert 1.7 < errors[0] / errors[1] < 2.6
+
+
+def test_mh_gradient_through_the_corrector_matches_central_differences():
+    """Through both solves of stage 2 (the second's weighting depends on the first's root). The
+    difference step is 1e-3 of each constant (truncation about 1e-6 of the slope): below 1e-4 the
+    solves' tolerance shows in the quotient, the slopes being small (3e-4 N s and 9e-7 N s)."""
+    base = mj.load_params(None, model="mh")
+    full = _fig3_fastest_ramp()
+    protocol = mj.Protocol(full.time[:41], full.l_m[150:191], full.stimulation[:41], 1e-3)
+
+    def loss(g_co_ef, T_co):
+        p = base._replace(history=base.history._replace(g_co_ef=g_co_ef, T_co=T_co))
+        return jnp.sum(mj.simulate("mh", p, protocol, dt=1e-3, scheme="sdirk2").F)
+
+    x = (base.history.g_co_ef, base.history.T_co)
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    _, grad = value_and_grad(*x)
+    for i, g in enumerate(grad):
+        step = 1e-3 * abs(x[i])
+        up, down = [*x], [*x]
+        up[i] += step
+        down[i] -= step
+        fd = (value_and_grad(*up)[0] - value_and_grad(*down)[0]) / (2 * step)
+        assert float(g) == pytest.approx(float(fd), rel=1e-5)
+
+
 def test_a_clipped_stage_is_flagged_and_its_gradient_is_finite():
     """A rigid tendon stretched at 5000 mm/s for 1 ms in a passive muscle: no force balance within
     the velocity bound; the step is clipped, the forces and gradient stay finite."""

@@ -112,6 +112,8 @@ class Dynamics(NamedTuple):
         v_hat`` with a gain ``xi`` that changes only at ``v_hat = 0`` (ED's ``xi_co, xi_ec``),
         every filter's gain; the SDIRK scheme then advances the filters by collocation (F2c of
         :mod:`muscle_jax.schemes`). None: rates of any other form (MH), or no filters (H).
+      effect: whether ``force`` depends on ``v_ef`` (MH): the SDIRK scheme then solves its second
+        stage once more with the effect weighting at that stage's own velocity (C2).
     """
 
     force: Callable[..., jnp.ndarray]
@@ -119,6 +121,7 @@ class Dynamics(NamedTuple):
     decays: Callable[..., Any]
     with_effect: Callable[..., Any]
     gains: Callable[..., Any] | None = None
+    effect: bool = False
 
 
 class Model(NamedTuple):

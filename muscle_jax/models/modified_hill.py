@@ -105,6 +105,7 @@ DYNAMICS = Dynamics(
     rates=rates,
     decays=decays,
     with_effect=lambda history, v_ef: history._replace(v_ef=v_ef),
+    effect=True,
 )
 
 MODIFIED_HILL = Model("mh", MHConstants, init, step, history_force, DYNAMICS)
