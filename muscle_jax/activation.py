@@ -36,10 +36,21 @@ def activation_step(m: Muscle, q, S, dt):
       S: stimulation held over the step, a gate in ``[0, 1]``.
       dt: step (s).
     """
+    return activation_advance(q, S, activation_factors(m, dt))
+
+
+def activation_factors(m: Muscle, dt):
+    """``(exp(-dt / tau_rise), exp(-dt / tau_decay))``: what :func:`activation_step` needs of the
+    constants and the step, for a caller that takes many steps of the same ``dt``."""
+    return jnp.exp(-dt / m.tau_rise), jnp.exp(-dt / m.tau_decay)
+
+
+def activation_advance(q, S, factors):
+    """:func:`activation_step` from its :func:`activation_factors`."""
     # One factor per time constant, selected per element: with the constants shared by the batch
     # each exponential is a scalar, computed once per step instead of once per contraction.
-    decay = jnp.where(q < S, jnp.exp(-dt / m.tau_rise), jnp.exp(-dt / m.tau_decay))
-    return S + (q - S) * decay
+    rise, fall = factors
+    return S + (q - S) * jnp.where(q < S, rise, fall)
 
 
 #: Excitation time ``T_e`` of one pulse (s): the inter-pulse interval of the paper's 100 Hz trains,

@@ -39,12 +39,13 @@ from __future__ import annotations
 
 import math
 from functools import partial
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
-from muscle_jax.activation import activation_step, active_state
+from muscle_jax.activation import activation_advance, activation_factors, active_state
 from muscle_jax.errors import ProtocolError
 from muscle_jax.models.base import V_BOUND, Dynamics, Params, State, solve_stage, square_see
 
@@ -188,46 +189,77 @@ def collocation_history(dynamics: Dynamics, p: Params, decayed, weights, Qs, v_1
     return jax.tree_util.tree_map(one, decayed, weights, xi_end, xi_start)
 
 
-def _held(decays, history, pieces, tau):
-    """:func:`_advance` of ``pieces`` followed by a last piece of ``tau`` seconds at zero rate:
-    what of F1 or F2 does not depend on the stage's unknown (computed once per stage)."""
-    zero = jax.tree_util.tree_map(jnp.zeros_like, history)
-    return _advance(decays, history, [*pieces, (zero, tau, 0.0)])
-
-
 def _with(held, weight, rate):
     """``held + weight rate`` per filter: F1 or F2 at the stage's own rate."""
     return jax.tree_util.tree_map(lambda a, w, r: a + w * r, held, weight, rate)
 
 
+class Constants(NamedTuple):
+    """What an SDIRK step takes of the constants and ``dt`` alone, computed once per simulation
+    (:func:`sdirk2_constants`) rather than in every step: inside the step's ``lax.cond`` on the
+    SEE path XLA would compute them again in every step, for every contraction where the batch
+    has constants of its own."""
+
+    activation: tuple  # activation_factors over g h and over (1 - g) h
+    decays: Any  # k per filter (1/s)
+    weight: Any  # w(k, g h): the last piece of both stages
+    decay_h1: Any  # exp(k g h)
+    decay_h: Any  # exp(k h)
+    piece: Any  # exp(k g h) w(k, (1 - g) h): F2's first piece
+    collocation: Any  # collocation_weights per filter (models with gains), else None
+    square: Any  # square_see: one unbatched boolean
+
+
+def sdirk2_constants(dynamics: Dynamics, p: Params, dt) -> Constants:
+    """The :class:`Constants` of SDIRK steps of ``dt`` seconds with the constants ``p``."""
+    m = p.muscle
+    g = GAMMA
+    h1, h2 = g * dt, (1.0 - g) * dt
+    decays = dynamics.decays(p)
+
+    def per_filter(f):
+        return jax.tree_util.tree_map(f, decays)
+
+    return Constants(
+        activation=(activation_factors(m, h1), activation_factors(m, h2)),
+        decays=decays,
+        weight=per_filter(lambda k: exact_weight(k, h1)),
+        decay_h1=per_filter(lambda k: jnp.exp(k * h1)),
+        decay_h=per_filter(lambda k: jnp.exp(k * dt)),
+        piece=per_filter(lambda k: jnp.exp(k * h1) * exact_weight(k, h2)),
+        collocation=None
+        if dynamics.gains is None
+        else per_filter(lambda k: collocation_weights(k, dt)),
+        square=square_see(m),
+    )
+
+
 def sdirk2_step(
     dynamics: Dynamics,
     p: Params,
+    c: Constants,
     state: State,
     l_start,
     l_end,
     S,
     dt,
     iterations: int,
-    square: bool | None = None,
 ) -> State:
-    """One SDIRK step (S1, S2, F1, F2 above) of ``dt`` seconds from MTC length ``l_start`` to
-    ``l_end`` (mm, linear in between) under stimulation ``S``; ``square`` as in
-    :func:`muscle_jax.models.base.implicit_step` (None: one ``lax.cond`` per step)."""
+    """One SDIRK step (S1, S2, F1, F2 or F2c, C2 above) of ``dt`` seconds from MTC length
+    ``l_start`` to ``l_end`` (mm, linear in between) under stimulation ``S``, with the
+    :class:`Constants` ``c`` of :func:`sdirk2_constants`."""
     m = p.muscle
     g = GAMMA
     h1, h2 = g * dt, (1.0 - g) * dt
-    q1 = activation_step(m, state.q, S, h1)
-    q2 = activation_step(m, q1, S, h2)
+    q1 = activation_advance(state.q, S, c.activation[0])
+    q2 = activation_advance(q1, S, c.activation[1])
     Q1, Q2 = active_state(m, q1), active_state(m, q2)
     l_m1 = l_start + g * (l_end - l_start)
     v_bound = V_BOUND * m.l_oce
-    decays = dynamics.decays(p)
-    # Both stages end with a piece of g h: one weight per filter, outside the Newton iterations.
-    weight = jax.tree_util.tree_map(lambda k: exact_weight(k, h1), decays)
     per_l_oce = 1.0 / m.l_oce
     v_n = state.dl / dt
     v_ef1 = v_n * per_l_oce
+    tree_map = jax.tree_util.tree_map
 
     def clamp(u, lo, hi, v):
         return jnp.where(u >= hi, v_bound, jnp.where(u <= lo, -v_bound, v))
@@ -235,38 +267,34 @@ def sdirk2_step(
     def stages(square: bool):
         # Stage 1 (S1, F1): a backward Euler step of g h.
         lo1, hi1 = -v_bound * h1, v_bound * h1
-
-        held1 = _held(decays, state.history, [], h1)
+        held1 = tree_map(lambda e, x: e * x, c.decay_h1, state.history)
 
         def force1(u):
             v = u / h1
-            history = _with(held1, weight, dynamics.rates(p, Q1, v * per_l_oce))
+            history = _with(held1, c.weight, dynamics.rates(p, Q1, v * per_l_oce))
             return dynamics.force(p, Q1, state.l_ce + u, v, history, v_ef1)
 
         u1, r1 = solve_stage(m, l_m1, state.l_ce, v_n * h1, lo1, hi1, iterations, force1, square)
         v1 = clamp(u1, lo1, hi1, u1 / h1)
-        rate1 = dynamics.rates(p, Q1, v1 * per_l_oce)
         v_ef2 = v1 * per_l_oce
 
         # Stage 2 (S2, F2): the whole step's length change u, v_2 = (u - (1 - g) h v_1) / (g h).
         start = h2 * v1
         lo2, hi2 = start - v_bound * h1, start + v_bound * h1
+        decayed = tree_map(lambda e, x: e * x, c.decay_h, state.history)
 
-        if dynamics.gains is None:
-            held2 = _held(decays, state.history, [(rate1, h2, h1)], h1)
+        if c.collocation is None:
+            rate1 = dynamics.rates(p, Q1, v1 * per_l_oce)
+            held2 = tree_map(lambda x, w, r: x + w * r, decayed, c.piece, rate1)
 
             def history2(u):
                 v = (u - start) / h1
-                return _with(held2, weight, dynamics.rates(p, Q2, v * per_l_oce))
+                return _with(held2, c.weight, dynamics.rates(p, Q2, v * per_l_oce))
         else:
-            decayed = jax.tree_util.tree_map(
-                lambda k, x: jnp.exp(k * dt) * x, decays, state.history
-            )
             Qs = (active_state(m, state.q), Q1, Q2)
-            weights = jax.tree_util.tree_map(lambda k: collocation_weights(k, dt), decays)
 
             def history2(u):
-                return collocation_history(dynamics, p, decayed, weights, Qs, v1, u, dt)
+                return collocation_history(dynamics, p, decayed, c.collocation, Qs, v1, u, dt)
 
         def force2(u, v_ef=v_ef2):
             v = (u - start) / h1
@@ -285,10 +313,5 @@ def sdirk2_step(
         history = dynamics.with_effect(history2(start + v2 * h1), v_ef2)
         return u2, v2, history, jnp.maximum(r1, r2)
 
-    if square is None:
-        u, v, history, residual = lax.cond(
-            square_see(m), lambda: stages(True), lambda: stages(False)
-        )
-    else:
-        u, v, history, residual = stages(bool(square))
+    u, v, history, residual = lax.cond(c.square, lambda: stages(True), lambda: stages(False))
     return State(q=q2, l_ce=state.l_ce + u, dl=v * dt, history=history, residual=residual)

@@ -32,7 +32,7 @@ from muscle_jax.models import MODELS, Model, Params
 from muscle_jax.models.base import SOLVED, force_status, observe, solve_status
 from muscle_jax.params import check_params
 from muscle_jax.protocols import Protocol, check_protocol
-from muscle_jax.schemes import DEFAULT_SCHEME, check_scheme, sdirk2_step
+from muscle_jax.schemes import DEFAULT_SCHEME, check_scheme, sdirk2_constants, sdirk2_step
 
 #: Default integration step (s). Halving it moves no force sample of the paper's protocols by more
 #: than 0.5 % F_o for any model (docs/numerics.md; ``python benchmarks/convergence.py``).
@@ -161,16 +161,20 @@ def _remat_scan(interval, state, xs, chunk: int):
     )
 
 
-def _stepper(model: Model, scheme: str):
-    """``(params, state, l_start, l_end, S, dt, iterations) -> state``: one CE step of
-    ``scheme`` from MTC length ``l_start`` to ``l_end`` (mm)."""
+def _stepper(model: Model, scheme: str, params: Params, dt: float):
+    """``(state, l_start, l_end, S, iterations) -> state``: one CE step of ``scheme`` from MTC
+    length ``l_start`` to ``l_end`` (mm) with the constants ``params``, what the step takes of
+    them and ``dt`` alone computed here, once."""
     if scheme == "backward_euler":
-        return lambda p, state, l_start, l_end, S, dt, iterations: model.step(
-            p, state, l_end, S, dt, iterations
+        return lambda state, l_start, l_end, S, iterations: model.step(
+            params, state, l_end, S, dt, iterations
         )
     if model.dynamics is None:
         raise ProtocolError(f"model {model.name!r} has no dynamics for the scheme {scheme!r}")
-    return partial(sdirk2_step, model.dynamics)
+    constants = sdirk2_constants(model.dynamics, params, dt)
+    return lambda state, l_start, l_end, S, iterations: sdirk2_step(
+        model.dynamics, params, constants, state, l_start, l_end, S, dt, iterations
+    )
 
 
 @partial(jax.jit, static_argnames=("model", "dt", "iterations", "dtype", "remat_steps", "scheme"))
@@ -191,7 +195,7 @@ def _simulate(
     n_sub = substeps(protocol, dt)
     steps = jnp.arange(n_sub + 1, dtype=dtype) / n_sub
     fractions = (steps[:-1], steps[1:])
-    step = _stepper(model, scheme)
+    step = _stepper(model, scheme, params, dt)
 
     def solved(state):
         return state.residual, solve_status(params.muscle, state.residual, state.dl, dt)
@@ -206,7 +210,7 @@ def _simulate(
         def one_step(carry, fraction):
             state, worst, code = carry
             l_before, l_now = (l_start + (l_end - l_start) * f for f in fraction)
-            state = step(params, state, l_before, l_now, S, dt, iterations)
+            state = step(state, l_before, l_now, S, iterations)
             residual, status = solved(state)
             return (state, jnp.maximum(worst, residual), jnp.maximum(code, status)), None
 
