@@ -161,7 +161,8 @@ def collocation_history(dynamics: Dynamics, p: Params, decayed, weights, Qs, v_1
     ``O((k h)^2)`` of the step's induction for the others; ``N`` is 0 at ``r_c = 0`` and ``T`` at
     ``r_c = h``, so the history is continuous in ``u`` where a turn enters or leaves the step."""
     per_l_oce = 1.0 / p.muscle.l_oce
-    (q0, q1, q2), (w0, w1) = collocation_polynomial(*Qs, v_1, u, dt)
+    Q_n, Q_1, Q_2 = Qs
+    (q0, q1, q2), (w0, w1) = collocation_polynomial(Q_n, Q_1, Q_2, v_1, u, dt)
     c = (q0 * w0, q0 * w1 + q1 * w0, q1 * w1 + q2 * w0, q2 * w1)
     v_end, v_start = w0, w0 + w1 * dt
     turns = (v_start > 0) != (v_end > 0)
@@ -175,8 +176,9 @@ def collocation_history(dynamics: Dynamics, p: Params, decayed, weights, Qs, v_1
         return A, B
 
     (A, B), (A_h, B_h) = moments_to(r_c), moments_to(dt)
-    xi_end = dynamics.gains(p, v_end * per_l_oce)
-    xi_start = dynamics.gains(p, v_start * per_l_oce)
+    gains = dynamics.gains
+    assert gains is not None, "F2c is for models whose rates have gains"
+    xi_end, xi_start = gains(p, v_end * per_l_oce), gains(p, v_start * per_l_oce)
 
     def one(x, weight, a, b):
         M, E0, E1 = weight
