@@ -328,16 +328,16 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
     }
 
 
-def bench_gradient(budget_s: float, mesh) -> dict:
-    """Value and gradient of the fitting loss over a batch of contractions, against the loss
+def bench_gradient(budget_s: float, mesh, batch: int = GRADIENT_BATCH) -> dict:
+    """Value and gradient of the fitting loss over ``batch`` contractions, against the loss
     value alone (the forward simulation plus the loss), per model, as ``fitting.fit`` runs it from
     the command: in its gradient mode (``auto``: forward mode for up to 4 free constants) and
     with the batch where :func:`muscle_jax.sharding.split_mesh` puts it; and in reverse mode
     (``reverse``, where ``auto`` takes forward mode)."""
-    dataset = gradient_dataset(GRADIENT_BATCH)
-    chosen = split_mesh(GRADIENT_BATCH) if mesh is not None else None
+    dataset = gradient_dataset(batch)
+    chosen = split_mesh(batch) if mesh is not None else None
     out: dict[str, Any] = {
-        "batch": GRADIENT_BATCH,
+        "batch": batch,
         "devices": 1 if chosen is None else len(jax.devices()),
         "models": {},
     }
@@ -346,7 +346,10 @@ def bench_gradient(budget_s: float, mesh) -> dict:
         batches = fitting.make_batches(dataset, params)
         cost = _gradient_cost(model, params, batches, budget_s, chosen, "auto")
         out["models"][model] = entry = {"free": list(FREE[model]), **cost}
-        log(f"gradient {model} ({cost['mode']} mode): {cost['ratio']:.2f} x the forward time")
+        log(
+            f"gradient {model}, batch {batch} ({cost['mode']} mode): "
+            f"{cost['ratio']:.2f} x the forward time"
+        )
         if cost["mode"] != "reverse":
             entry["reverse"] = _gradient_cost(model, params, batches, budget_s, chosen, "reverse")
             log(f"gradient {model}, reverse mode: {entry['reverse']['ratio']:.2f} x")
@@ -625,6 +628,10 @@ def tables(r: dict) -> str:
     summary += [
         _row(f"value and gradient / forward, batch {GRADIENT_BATCH} ({m})", f"{v:.2f}")
         for m, v in r["grad_over_forward"].items()
+    ]
+    summary += [
+        _row(f"value and gradient / forward, batch {COMPARE_BATCH} ({m})", f"{v:.2f}")
+        for m, v in r["grad_over_forward_1024"].items()
     ]
     for m, v in r["speedup_vs_scipy"].items():
         worst = r["scipy"]["models"][m]["max_force_difference_by_dt_s"][f"{DEFAULT_DT:g}"]
@@ -932,6 +939,9 @@ def run(quick: bool) -> dict:
     gradient = bench_gradient(budget, mesh)
     results["grad_over_forward"] = {m: d["ratio"] for m, d in gradient["models"].items()}
     results["gradient"] = gradient
+    gradient_1024 = bench_gradient(budget, mesh, COMPARE_BATCH)
+    results["grad_over_forward_1024"] = {m: d["ratio"] for m, d in gradient_1024["models"].items()}
+    results["gradient_1024"] = gradient_1024
     scipy = bench_scipy(budget, results)
     results["speedup_vs_scipy"] = {m: d["speedup"] for m, d in scipy["models"].items()}
     results["scipy"] = scipy
