@@ -27,9 +27,17 @@ for stage 2 (the two pieces of (S2)):
 
 with ``w(k, tau) = (exp(k tau) - 1) / k`` (``tau`` for ``k = 0``): the exact convolution for that
 velocity, a quadrature with the scheme's nodes ``g, 1`` and weights ``1 - g, g``, second order and
-exact in its decay however stiff ``k``. MH's effect weighting (Eq 7) is lagged by one stage, as
-backward Euler lags it by one step: stage 1 evaluates it at the previous step's end velocity,
-stage 2 at ``v_1``.
+exact in its decay however stiff ``k``. A model whose rates are ``Q xi(v) v`` with a gain that
+changes only at ``v = 0`` (ED; ``Dynamics.gains``) has its filters advanced in stage 2 by
+collocation instead, F2c (:func:`collocation_history`): the convolution of ``Q(s) xi(u'(s)) u'(s)``
+with ``Q`` and the CE length change ``u`` the quadratics through the stage times, split between
+the gains where ``u'`` changes sign within the step.
+
+MH's effect weighting (Eq 7) is lagged, as backward Euler lags it by one step: stage 1 evaluates
+it at the previous step's end velocity, stage 2 at ``v_1``, and stage 2 is then solved once more
+with it at the ``v_2`` found (C2; ``Dynamics.effect``). What a step takes of the constants and
+``dt`` alone is computed once per simulation (:func:`sdirk2_constants`). docs/numerics.md, "The
+SDIRK scheme", has the reasons and the measurements.
 
 The state after a step records ``dl = v_2 h``, so that ``dl / dt`` is the CE velocity at the
 sample time; its residual is the larger of the two stages' (a stage that fails marks the step).
