@@ -81,21 +81,6 @@ def exact_weight(k, tau):
     return tau * jnp.where(small, 1.0 + 0.5 * x, jnp.expm1(x_safe) / x_safe)
 
 
-def _advance(decays, history, pieces):
-    """``exp(k T) X + sum_i exp(k s_i) w(k, tau_i) rate_i`` per filter, for the pieces
-    ``(rate, tau_i, s_i)`` (``s_i``: the time from a piece's end to the end of all, ``T`` the
-    pieces' total length)."""
-    total = sum(tau for _, tau, _ in pieces)
-
-    def one(k, x, *rates):
-        out = jnp.exp(k * total) * x
-        for rate, (_, tau, after) in zip(rates, pieces, strict=True):
-            out = out + jnp.exp(k * after) * exact_weight(k, tau) * rate
-        return out
-
-    return jax.tree_util.tree_map(one, decays, history, *(r for r, _, _ in pieces))
-
-
 #: Below this ``|z|``, :func:`psi` sums its power series; at and above it, its recurrence (whose
 #: error grows as ``p! / |z|^p`` eps, at most 48 eps here).
 SERIES_BELOW = 0.5
@@ -211,7 +196,6 @@ class Constants(NamedTuple):
     has constants of its own."""
 
     activation: tuple  # activation_factors over g h and over (1 - g) h
-    decays: Any  # k per filter (1/s)
     weight: Any  # w(k, g h): the last piece of both stages
     decay_h1: Any  # exp(k g h)
     decay_h: Any  # exp(k h)
@@ -232,7 +216,6 @@ def sdirk2_constants(dynamics: Dynamics, p: Params, dt) -> Constants:
 
     return Constants(
         activation=(activation_factors(m, h1), activation_factors(m, h2)),
-        decays=decays,
         weight=per_filter(lambda k: exact_weight(k, h1)),
         decay_h1=per_filter(lambda k: jnp.exp(k * h1)),
         decay_h=per_filter(lambda k: jnp.exp(k * dt)),

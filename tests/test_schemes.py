@@ -24,11 +24,11 @@ from muscle_jax.params import params_to_values
 from muscle_jax.schemes import (
     GAMMA,
     SERIES_BELOW,
-    _advance,
     collocation_history,
     collocation_weights,
     exact_weight,
     psi,
+    sdirk2_constants,
 )
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "baseline_scipy.py"
@@ -97,8 +97,11 @@ def test_filters_are_exact_for_the_stages_piecewise_constant_rates():
     """F2: ``exp(k h) X + exp(k g h) w(k, (1-g) h) r_1 + w(k, g h) r_2`` is the convolution of
     ``d X / dt = k X + r(t)`` with ``r = r_1`` on the first ``(1 - g) h``, ``r_2`` after."""
     h, x0, r1, r2 = 2e-3, 0.3, -1.7, 2.9
+    p = mj.load_params(None, model="mh")
     for k in (-2.0, -345.0, -4e4, 0.0):
-        got = float(_advance(k, x0, [(r1, (1 - GAMMA) * h, GAMMA * h), (r2, GAMMA * h, 0.0)]))
+        dynamics = SimpleNamespace(decays=lambda p, k=k: jnp.float64(k), gains=None)
+        c = sdirk2_constants(dynamics, p, h)
+        got = float(c.decay_h * x0 + c.piece * r1 + c.weight * r2)
         split = (1 - GAMMA) * h
         conv = sum(
             r * quad(lambda s, k=k: math.exp(k * (h - s)), a, b)[0]
