@@ -42,13 +42,13 @@ def activation_step(m: Muscle, q, S, dt):
 def activation_factors(m: Muscle, dt):
     """``(exp(-dt / tau_rise), exp(-dt / tau_decay))``: what :func:`activation_step` needs of the
     constants and the step, for a caller that takes many steps of the same ``dt``."""
+    # One factor per time constant, selected per element by activation_advance: with the
+    # constants shared by the batch each exponential is a scalar, not one per contraction.
     return jnp.exp(-dt / m.tau_rise), jnp.exp(-dt / m.tau_decay)
 
 
 def activation_advance(q, S, factors):
     """:func:`activation_step` from its :func:`activation_factors`."""
-    # One factor per time constant, selected per element: with the constants shared by the batch
-    # each exponential is a scalar, computed once per step instead of once per contraction.
     rise, fall = factors
     return S + (q - S) * jnp.where(q < S, rise, fall)
 
