@@ -27,17 +27,19 @@ for stage 2 (the two pieces of (S2)):
 
 with ``w(k, tau) = (exp(k tau) - 1) / k`` (``tau`` for ``k = 0``): the exact convolution for that
 velocity, a quadrature with the scheme's nodes ``g, 1`` and weights ``1 - g, g``, second order and
-exact in its decay however stiff ``k``. A model whose rates are ``Q xi(v) v`` with a gain that
-changes only at ``v = 0`` (ED; ``Dynamics.gains``) has its filters advanced in stage 2 by
-collocation instead, F2c (:func:`collocation_history`): the convolution of ``Q(s) xi(u'(s)) u'(s)``
-with ``Q`` and the CE length change ``u`` the quadratics through the stage times, split between
-the gains where ``u'`` changes sign within the step.
+exact in its decay however stiff ``k``. A model whose rates are ``Q xi(v) v`` with one gain,
+shared by every filter, that changes only at ``v = 0`` (ED; ``Dynamics.gain``) has its filters
+advanced in stage 2 by collocation instead, F2c (:func:`collocation_history`): the convolution
+of ``Q(s) xi(u'(s)) u'(s)`` with ``Q`` and the CE length change ``u`` the quadratics through the
+stage times, split between the gains where ``u'`` changes sign within the step.
 
 MH's effect weighting (Eq 7) is lagged, as backward Euler lags it by one step: stage 1 evaluates
 it at the previous step's end velocity, stage 2 at ``v_1``, and stage 2 is then solved once more
 with it at the ``v_2`` found (C2; ``Dynamics.effect``). What a step takes of the constants and
-``dt`` alone is computed once per simulation (:func:`sdirk2_constants`). docs/numerics.md, "The
-SDIRK scheme", has the reasons and the measurements.
+``dt`` alone is computed once per simulation (:func:`sdirk2_constants`). Where the force depends
+on the filters only through their weighted sum (ED; ``Dynamics.amplitudes``), every update above
+is folded into that sum before the Newton iterations, and the filters are formed at the step's
+end. docs/numerics.md, "The SDIRK scheme", has the reasons and the measurements.
 
 The state after a step records ``dl = v_2 h``, so that ``dl / dt`` is the CE velocity at the
 sample time; its residual is the larger of the two stages' (a stage that fails marks the step).
@@ -45,6 +47,7 @@ sample time; its residual is the larger of the two stages' (a stage that fails m
 
 from __future__ import annotations
 
+import functools
 import math
 from functools import partial
 from typing import Any, NamedTuple
@@ -139,10 +142,12 @@ def collocation_weights(k, dt):
     return M, M[0] / dt - 0.5 * dt * E1, E1
 
 
-def collocation_history(dynamics: Dynamics, p: Params, decayed, weights, Qs, v_1, u, dt):
+def collocation_history(gain, p: Params, decayed, weights, Qs, v_1, u, dt):
     """F2c: every filter at the step's end, ``exp(k h) X_n`` (``decayed``) plus the convolution
     ``int_0^h exp(k r) Q(r) xi(u'(r)) u'(r) dr / l_oce`` of :func:`collocation_polynomial`'s
-    interpolants (``weights``: every filter's :func:`collocation_weights`).
+    interpolants (``weights``: every filter's :func:`collocation_weights`; ``gain``: ``(p,
+    v_hat) -> xi``, shared by every filter, ``Dynamics.gain``). Linear in ``decayed`` and
+    ``weights`` together: given the filters' weighted sums of both, it gives theirs.
 
     ``Q(r) u'(r) = sum_p c_p r^p`` is a cubic, so where the velocity keeps its sign over the step
     this is ``xi_end sum_p c_p M_p``, exact. Where it turns, at ``r_c`` (``u'(r_c) = 0``), the
@@ -169,24 +174,55 @@ def collocation_history(dynamics: Dynamics, p: Params, decayed, weights, Qs, v_1
         return A, B
 
     (A, B), (A_h, B_h) = moments_to(r_c), moments_to(dt)
-    gains = dynamics.gains
-    assert gains is not None, "F2c is for models whose rates have gains"
-    xi_end, xi_start = gains(p, v_end * per_l_oce), gains(p, v_start * per_l_oce)
+    xi_end, xi_start = gain(p, v_end * per_l_oce), gain(p, v_start * per_l_oce)
 
-    def one(x, weight, a, b):
+    def one(x, weight):
         M, E0, E1 = weight
         total = sum(ci * mi for ci, mi in zip(c, M, strict=True))
         line = E0 * A + E1 * B
         # What the line misses of the whole step, shared in proportion to r_c: N = T at r_c = h.
         near = line + (total - E0 * A_h - E1 * B_h) * (r_c / dt)
-        return x + per_l_oce * (b * total + (a - b) * jnp.where(turns, near, total))
+        return x + per_l_oce * (
+            xi_start * total + (xi_end - xi_start) * jnp.where(turns, near, total)
+        )
 
-    return jax.tree_util.tree_map(one, decayed, weights, xi_end, xi_start)
+    return jax.tree_util.tree_map(one, decayed, weights)
 
 
-def _with(held, weight, rate):
-    """``held + weight rate`` per filter: F1 or F2 at the stage's own rate."""
-    return jax.tree_util.tree_map(lambda a, w, r: a + w * r, held, weight, rate)
+def _apply(folded: bool, weights, values):
+    """``w_f x_f`` for every filter ``f``; with ``folded``, their sum (the weights of
+    :attr:`Constants.folded`, which carry the amplitudes)."""
+    products = jax.tree_util.tree_map(lambda w, x: w * x, weights, values)
+    return sum(jax.tree_util.tree_leaves(products)) if folded else products
+
+
+def _plus(a, b):
+    """``a + b`` filter by filter (or of two sums)."""
+    return jax.tree_util.tree_map(jnp.add, a, b)
+
+
+def _fold(amplitudes, per_filter):
+    """``sum_f a_f W_f``: the weighted sum over the filters of what a filter's update takes
+    (``W_f`` a number or a tuple of them), for a model whose force depends on its filters only
+    through ``sum_f a_f X_f`` (``Dynamics.amplitudes``); the updates are linear in ``W_f``."""
+    parts = jax.tree_util.tree_structure(amplitudes).flatten_up_to(per_filter)
+    scaled = [
+        jax.tree_util.tree_map(lambda w, a=a: a * w, part)
+        for a, part in zip(jax.tree_util.tree_leaves(amplitudes), parts, strict=True)
+    ]
+    return functools.reduce(_plus, scaled)
+
+
+class Filters(NamedTuple):
+    """What the filters' updates F1, F2 and F2c take of the constants and ``dt``, per filter; in
+    :attr:`Constants.folded`, each times the filter's amplitude, and F2c's weights summed over
+    the filters (:func:`_fold`)."""
+
+    decay_h1: Any  # exp(k g h)
+    weight: Any  # w(k, g h): the last piece of both stages
+    decay_h: Any  # exp(k h)
+    piece: Any  # exp(k g h) w(k, (1 - g) h): F2's first piece
+    collocation: Any  # collocation_weights per filter (models with a gain), else None
 
 
 class Constants(NamedTuple):
@@ -196,11 +232,8 @@ class Constants(NamedTuple):
     has constants of its own."""
 
     activation: tuple  # activation_factors over g h and over (1 - g) h
-    weight: Any  # w(k, g h): the last piece of both stages
-    decay_h1: Any  # exp(k g h)
-    decay_h: Any  # exp(k h)
-    piece: Any  # exp(k g h) w(k, (1 - g) h): F2's first piece
-    collocation: Any  # collocation_weights per filter (models with gains), else None
+    filters: Filters  # per filter
+    folded: Filters | None  # weighted by the amplitudes and summed (Dynamics.amplitudes), or None
     square: Any  # square_see: one unbatched boolean
 
 
@@ -214,15 +247,35 @@ def sdirk2_constants(dynamics: Dynamics, p: Params, dt) -> Constants:
     def per_filter(f):
         return jax.tree_util.tree_map(f, decays)
 
-    return Constants(
-        activation=(activation_factors(m, h1), activation_factors(m, h2)),
-        weight=per_filter(lambda k: exact_weight(k, h1)),
+    filters = Filters(
         decay_h1=per_filter(lambda k: jnp.exp(k * h1)),
+        weight=per_filter(lambda k: exact_weight(k, h1)),
         decay_h=per_filter(lambda k: jnp.exp(k * dt)),
         piece=per_filter(lambda k: jnp.exp(k * h1) * exact_weight(k, h2)),
         collocation=None
-        if dynamics.gains is None
+        if dynamics.gain is None
         else per_filter(lambda k: collocation_weights(k, dt)),
+    )
+    folded = None
+    if dynamics.amplitudes is not None:
+        amplitudes = dynamics.amplitudes(p)
+
+        def scaled(per_filter):
+            return jax.tree_util.tree_map(jnp.multiply, amplitudes, per_filter)
+
+        folded = Filters(
+            decay_h1=scaled(filters.decay_h1),
+            weight=scaled(filters.weight),
+            decay_h=scaled(filters.decay_h),
+            piece=scaled(filters.piece),
+            collocation=None
+            if filters.collocation is None
+            else _fold(amplitudes, filters.collocation),
+        )
+    return Constants(
+        activation=(activation_factors(m, h1), activation_factors(m, h2)),
+        filters=filters,
+        folded=folded,
         square=square_see(m),
     )
 
@@ -240,7 +293,10 @@ def sdirk2_step(
 ) -> State:
     """One SDIRK step (S1, S2, F1, F2 or F2c, C2 above) of ``dt`` seconds from MTC length
     ``l_start`` to ``l_end`` (mm, linear in between) under stimulation ``S``, with the
-    :class:`Constants` ``c`` of :func:`sdirk2_constants`."""
+    :class:`Constants` ``c`` of :func:`sdirk2_constants`. Where the model's force depends on its
+    filters only through their weighted sum (``Dynamics.amplitudes``), the stages' Newton
+    iterations see that sum alone (:attr:`Constants.folded`), and the filters themselves are
+    formed once, at the step's end."""
     m = p.muscle
     g = GAMMA
     h1, h2 = g * dt, (1.0 - g) * dt
@@ -252,20 +308,39 @@ def sdirk2_step(
     per_l_oce = 1.0 / m.l_oce
     v_n = state.dl / dt
     v_ef1 = v_n * per_l_oce
-    tree_map = jax.tree_util.tree_map
+    folded = c.folded is not None
+    f = c.filters if c.folded is None else c.folded
+    force = dynamics.summed_force if folded else dynamics.force
 
     def clamp(u, lo, hi, v):
         return jnp.where(u >= hi, v_bound, jnp.where(u <= lo, -v_bound, v))
 
+    def stage2_history(f: Filters, folded: bool, v1):
+        # F2 or F2c at the whole step's length change u, per filter or folded.
+        start = h2 * v1
+        decayed = _apply(folded, f.decay_h, state.history)
+        if f.collocation is None:
+            held2 = _plus(decayed, _apply(folded, f.piece, dynamics.rates(p, Q1, v1 * per_l_oce)))
+
+            def history2(u):
+                v = (u - start) / h1
+                return _plus(held2, _apply(folded, f.weight, dynamics.rates(p, Q2, v * per_l_oce)))
+
+            return history2
+        Qs = (active_state(m, state.q), Q1, Q2)
+        return lambda u: collocation_history(
+            dynamics.gain, p, decayed, f.collocation, Qs, v1, u, dt
+        )
+
     def stages(square: bool):
         # Stage 1 (S1, F1): a backward Euler step of g h.
         lo1, hi1 = -v_bound * h1, v_bound * h1
-        held1 = tree_map(lambda e, x: e * x, c.decay_h1, state.history)
+        held1 = _apply(folded, f.decay_h1, state.history)
 
         def force1(u):
             v = u / h1
-            history = _with(held1, c.weight, dynamics.rates(p, Q1, v * per_l_oce))
-            return dynamics.force(p, Q1, state.l_ce + u, v, history, v_ef1)
+            history = _plus(held1, _apply(folded, f.weight, dynamics.rates(p, Q1, v * per_l_oce)))
+            return force(p, Q1, state.l_ce + u, v, history, v_ef1)
 
         u1, r1 = solve_stage(m, l_m1, state.l_ce, v_n * h1, lo1, hi1, iterations, force1, square)
         v1 = clamp(u1, lo1, hi1, u1 / h1)
@@ -274,24 +349,11 @@ def sdirk2_step(
         # Stage 2 (S2, F2): the whole step's length change u, v_2 = (u - (1 - g) h v_1) / (g h).
         start = h2 * v1
         lo2, hi2 = start - v_bound * h1, start + v_bound * h1
-        decayed = tree_map(lambda e, x: e * x, c.decay_h, state.history)
-
-        if c.collocation is None:
-            rate1 = dynamics.rates(p, Q1, v1 * per_l_oce)
-            held2 = tree_map(lambda x, w, r: x + w * r, decayed, c.piece, rate1)
-
-            def history2(u):
-                v = (u - start) / h1
-                return _with(held2, c.weight, dynamics.rates(p, Q2, v * per_l_oce))
-        else:
-            Qs = (active_state(m, state.q), Q1, Q2)
-
-            def history2(u):
-                return collocation_history(dynamics, p, decayed, c.collocation, Qs, v1, u, dt)
+        history2 = stage2_history(f, folded, v1)
 
         def force2(u, v_ef=v_ef2):
             v = (u - start) / h1
-            return dynamics.force(p, Q2, state.l_ce + u, v, history2(u), v_ef)
+            return force(p, Q2, state.l_ce + u, v, history2(u), v_ef)
 
         # Warm start: the velocity linear through v_n and v_1 (at g h) over the step.
         x0 = dt * (v_n + (v1 - v_n) / (2.0 * g))
@@ -300,11 +362,11 @@ def sdirk2_step(
         if dynamics.effect:
             # The corrector pass (C2): once more, the effect weighting at the v_2 just found.
             v_ef2 = v2 * per_l_oce
-            force = partial(force2, v_ef=v_ef2)
-            u2, r2 = solve_stage(m, l_end, state.l_ce, u2, lo2, hi2, iterations, force, square)
+            force_c2 = partial(force2, v_ef=v_ef2)
+            u2, r2 = solve_stage(m, l_end, state.l_ce, u2, lo2, hi2, iterations, force_c2, square)
             v2 = clamp(u2, lo2, hi2, (u2 - start) / h1)
-        history = dynamics.with_effect(history2(start + v2 * h1), v_ef2)
-        return u2, v2, history, jnp.maximum(r1, r2)
+        filters = stage2_history(c.filters, False, v1)(start + v2 * h1)
+        return u2, v2, dynamics.with_effect(filters, v_ef2), jnp.maximum(r1, r2)
 
     u, v, history, residual = lax.cond(c.square, lambda: stages(True), lambda: stages(False))
     return State(q=q2, l_ce=state.l_ce + u, dl=v * dt, history=history, residual=residual)

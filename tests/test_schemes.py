@@ -19,6 +19,7 @@ import muscle_jax as mj
 import muscle_jax.cli.simulate as cli_simulate
 from muscle_jax.cli import main
 from muscle_jax.errors import MuscleJaxError
+from muscle_jax.models import EXPONENTIAL_DECAY
 from muscle_jax.models.base import CLIPPED, SOLVED
 from muscle_jax.params import params_to_values
 from muscle_jax.schemes import (
@@ -29,6 +30,7 @@ from muscle_jax.schemes import (
     exact_weight,
     psi,
     sdirk2_constants,
+    sdirk2_step,
 )
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "baseline_scipy.py"
@@ -99,9 +101,10 @@ def test_filters_are_exact_for_the_stages_piecewise_constant_rates():
     h, x0, r1, r2 = 2e-3, 0.3, -1.7, 2.9
     p = mj.load_params(None, model="mh")
     for k in (-2.0, -345.0, -4e4, 0.0):
-        dynamics = SimpleNamespace(decays=lambda p, k=k: jnp.float64(k), gains=None)
+        dynamics = SimpleNamespace(decays=lambda p, k=k: jnp.float64(k), gain=None, amplitudes=None)
         c = sdirk2_constants(dynamics, p, h)
-        got = float(c.decay_h * x0 + c.piece * r1 + c.weight * r2)
+        f = c.filters
+        got = float(f.decay_h * x0 + f.piece * r1 + f.weight * r2)
         split = (1 - GAMMA) * h
         conv = sum(
             r * quad(lambda s, k=k: math.exp(k * (h - s)), a, b)[0]
@@ -163,11 +166,14 @@ def _f2c_reference(k, x, Qs, v_1, u, h, l_oce):
     return math.exp(k * h) * x + value / l_oce
 
 
+def _gain(p, v):
+    return jnp.where(v > 0, XI[1], XI[0])
+
+
 def _f2c(k, x, Qs, v_1, u, h, l_oce):
     p = SimpleNamespace(muscle=SimpleNamespace(l_oce=l_oce))
-    dynamics = SimpleNamespace(gains=lambda p, v: jnp.where(v > 0, XI[1], XI[0]))
     weights = collocation_weights(jnp.float64(k), h)
-    return float(collocation_history(dynamics, p, math.exp(k * h) * x, weights, Qs, v_1, u, h))
+    return float(collocation_history(_gain, p, math.exp(k * h) * x, weights, Qs, v_1, u, h))
 
 
 #: A step at stimulation onset: ``Q`` rises sevenfold within it (``Q_n, Q_1, Q_2``).
@@ -203,6 +209,31 @@ def test_f2c_is_continuous_where_a_turn_enters_or_leaves_the_step(k):
         left, right = (_f2c(k, 0.3, ONSET_Q, v_1, u + d, h, 13.0) for d in (-eps, eps))
         slope = abs(_f2c(k, 0.3, ONSET_Q, v_1, u + 1e-6, h, 13.0) - right) / 1e-6
         assert abs(left - right) <= 4 * eps * slope + 1e-15
+
+
+def test_folded_stages_give_the_per_filter_step(onset):
+    """ED's stages solve on the amplitude-weighted sum of its filters alone (``Constants.folded``,
+    formed before the Newton iterations): every step of the onset and a stretch that turns the CE
+    within a step equals the step that forms every filter in every iteration, to rounding."""
+    p = mj.load_params(None, model="ed")
+    protocol = _onset_then_stretch(onset)
+    dynamics, dt = EXPONENTIAL_DECAY.dynamics, 1e-3
+    l_m = jnp.asarray(protocol.l_m)
+    xs = (l_m[:-1], l_m[1:], jnp.asarray(protocol.stimulation[:-1]))
+
+    def run(constants):
+        def one(state, x):
+            state = sdirk2_step(dynamics, p, constants, state, *x, dt, 8)
+            return state, state
+
+        return jax.lax.scan(one, EXPONENTIAL_DECAY.init(p, l_m[0]), xs)[1]
+
+    folded = sdirk2_constants(dynamics, p, dt)
+    assert folded.folded is not None
+    got, want = run(folded), run(folded._replace(folded=None))
+    assert np.ptp(np.asarray(want.l_ce)) > 0.1  # the CE moves (mm)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-12)
 
 
 def test_gradient_matches_central_differences(onset):

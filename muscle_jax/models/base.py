@@ -108,10 +108,16 @@ class Dynamics(NamedTuple):
       decays: ``p -> history``: every filter's decay rate ``k`` (1/s, 0 for a running sum).
       with_effect: ``(history, v_ef) -> history``: the history state that records ``v_ef`` as
         the velocity of its effect weighting (MH; the identity for H and ED).
-      gains: ``(p, v_hat) -> history`` or None: for a model whose every rate is ``Q xi(v_hat)
-        v_hat`` with a gain ``xi`` that changes only at ``v_hat = 0`` (ED's ``xi_co, xi_ec``),
-        every filter's gain; the SDIRK scheme then advances the filters by collocation (F2c of
+      gain: ``(p, v_hat) -> xi`` or None: for a model whose every filter's rate is ``Q xi(v_hat)
+        v_hat`` with one gain ``xi`` that changes only at ``v_hat = 0`` (ED's ``xi_co, xi_ec``),
+        that gain; the SDIRK scheme then advances the filters by collocation (F2c of
         :mod:`muscle_jax.schemes`). None: rates of any other form (MH), or no filters (H).
+      amplitudes: ``p -> history`` or None: for a model whose force depends on its filters only
+        through their weighted sum ``s = sum_f a_f X_f`` (ED's ``A, B, C, D``), the weights
+        ``a_f``; the SDIRK scheme then folds the filters into that sum before a stage's Newton
+        iterations, as backward Euler's held forces do. None: any other dependence.
+      summed_force: ``(p, Q, l_ce, v_ce, s, v_ef) -> F_ce`` (N), with ``amplitudes``: ``force``
+        of filters whose weighted sum is ``s``.
       effect: whether ``force`` depends on ``v_ef`` (MH): the SDIRK scheme then solves its second
         stage once more with the effect weighting at that stage's own velocity (C2).
     """
@@ -120,7 +126,9 @@ class Dynamics(NamedTuple):
     rates: Callable[..., Any]
     decays: Callable[..., Any]
     with_effect: Callable[..., Any]
-    gains: Callable[..., Any] | None = None
+    gain: Callable[..., Any] | None = None
+    amplitudes: Callable[..., Any] | None = None
+    summed_force: Callable[..., jnp.ndarray] | None = None
     effect: bool = False
 
 

@@ -62,6 +62,12 @@ def history_force(p: Params, state: State, Q, v_hat):
     return ed_force(p.history, state.history, Q)
 
 
+def summed_force(p: Params, Q, l_ce, v_ce, s, v_ef):
+    """``F_ce = Q F_i(l_ce) F_o + F_o Q s`` (N), Eq 8, from the filters' weighted sum ``s = A X_a
+    + B X_b + C X_c + D X_D`` (``F_o``)."""
+    return ed_active_force(p, Q, l_ce) + p.muscle.F_o * Q * s
+
+
 def ce_force(p: Params, Q, l_ce, v_ce, history, v_ef):
     """``F_ce = Q F_i(l_ce) F_o + F_o dF_ed`` (N), Eq 8, from the filter state ``history``."""
     return ed_active_force(p, Q, l_ce) + p.muscle.F_o * ed_force(p.history, history, Q)
@@ -80,11 +86,11 @@ def decays(p: Params) -> EDHistory:
     return EDHistory(c.a, c.b, c.c, 0.0 * c.D)
 
 
-def gains(p: Params, v_hat) -> EDHistory:
-    """Every filter's gain ``xi_j`` at CE velocity ``v_hat``: :func:`rates` is ``Q`` times this
-    times ``v_hat``."""
-    xi = ed_gain(p.history, v_hat)
-    return EDHistory(xi, xi, xi, xi)
+def amplitudes(p: Params) -> EDHistory:
+    """The kernel amplitudes ``A, B, C, D`` (``F_o`` per ``l_oce``) that weight the filters in
+    ``dF_ed`` (Eq 8): the force depends on them only through that sum."""
+    c = p.history
+    return EDHistory(c.A, c.B, c.C, c.D)
 
 
 DYNAMICS = Dynamics(
@@ -92,7 +98,9 @@ DYNAMICS = Dynamics(
     rates=rates,
     decays=decays,
     with_effect=lambda history, v_ef: history,
-    gains=gains,
+    gain=lambda p, v_hat: ed_gain(p.history, v_hat),
+    amplitudes=amplitudes,
+    summed_force=summed_force,
 )
 
 EXPONENTIAL_DECAY = Model("ed", EDConstants, init, step, history_force, DYNAMICS)
