@@ -43,8 +43,8 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+import common
 import numpy as np
-import run as bench
 
 import muscle_jax as mj
 from fitting.loss import make_batches, predict
@@ -110,7 +110,7 @@ def measured(batches) -> np.ndarray:
     return np.concatenate([np.asarray(b.force)[np.asarray(b.mask) > 0] for b in batches])
 
 
-def run_config(name, start, batches, free, stage, timer: bench.CompileClock, repeats: int) -> dict:
+def run_config(name, start, batches, free, stage, timer: common.CompileClock, repeats: int) -> dict:
     """Fit configuration ``name`` once to compile, then ``repeats`` times timed; describe the
     last fit and the fastest time."""
     optimizer, scheme, dt = CONFIGS[name]
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
         return 2
     mj.use_cpu_cores()
     load_before = uptime()
-    timer = bench.CompileClock()
+    timer = common.CompileClock()
     pipeline = load_pipeline(PIPELINE)
     dataset = load_dataset(args.data)
     start, elements_s = elements_start(pipeline, dataset, Path(args.start))
@@ -222,7 +222,7 @@ def main(argv=None) -> int:
         "benchmark": "benchmarks/cat_soleus_fit.py",
         "command": " ".join(["python", "benchmarks/cat_soleus_fit.py", *(argv or sys.argv[1:])]),
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-        "machine": {**bench.machine(), "jax": metadata.version("jax")},
+        "machine": {**common.machine(), "jax": metadata.version("jax")},
         "uptime_before": load_before,
         "uptime_after": load_after,
         "pipeline": PIPELINE,

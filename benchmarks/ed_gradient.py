@@ -22,6 +22,7 @@ import os
 import sys
 from pathlib import Path
 
+import common
 import jax
 import run as bench
 
@@ -62,14 +63,14 @@ def main() -> None:
     mj.use_cpu_cores(args.cores)
     results = {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": bench.machine(),
+        "machine": common.machine(),
         "model": MODEL,
         "free": list(bench.FREE[MODEL]),
         "batches": [],
     }
     for batch in args.batches:
         entry = measure(batch, args.budget)
-        bench.log(f"batch {batch}: {entry['ratio']:.2f} x the forward time")
+        common.log(f"batch {batch}: {entry['ratio']:.2f} x the forward time")
         results["batches"].append(entry)
     document = json.dumps(results, indent=2, allow_nan=False) + "\n"
     if args.out is not None:

@@ -34,6 +34,7 @@ import time
 from functools import partial
 from pathlib import Path
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -47,7 +48,7 @@ from muscle_jax.params import params_to_values
 from muscle_jax.simulate import REMAT_STEPS
 
 ROOT = Path(__file__).resolve().parents[1]
-MODELS = bench.MODELS
+MODELS = common.MODELS
 #: The long-contraction batch: 64 contractions of 10 s.
 LONG_BATCH = 64
 LONG_DURATION_S = 10.0
@@ -75,7 +76,7 @@ def long_dataset(model: str, params: mj.Params) -> Dataset:
     """64 isokinetic ramps held for 10 s (ramp, then a 9.7 s isometric after-period), 'measured'
     as the model's own force plus :data:`run.NOISE_N` of seeded noise."""
     after = LONG_DURATION_S - 0.3
-    velocities = np.linspace(*bench.VELOCITY_RANGE, LONG_BATCH)
+    velocities = np.linspace(*common.VELOCITY_RANGE, LONG_BATCH)
     protocols = [mj.isokinetic(mj.Ramp(float(v), after=after)) for v in velocities]
     return bench.simulated_dataset(model, params, protocols, "long", "10 s contractions")
 
@@ -114,7 +115,7 @@ def long_child(model: str, remat_steps: int) -> dict:
     values = {n: params_to_values(params)[n] for n in bench.FREE[model]}
     rss_setup = peak_rss_mb()
     loss = partial(_loss, model, params, remat_steps)
-    compiled, compile_s = bench.compile_aot(jax.value_and_grad(loss), values, batches)
+    compiled, compile_s = common.compile_aot(jax.value_and_grad(loss), values, batches)
     rss_compiled = peak_rss_mb()
     t0 = time.perf_counter()
     value, grad = jax.block_until_ready(compiled(values, batches))
@@ -123,7 +124,7 @@ def long_child(model: str, remat_steps: int) -> dict:
         "model": model,
         "remat_steps": remat_steps,
         "contractions": LONG_BATCH,
-        "ce_steps_each": bench.ce_steps(long_protocol()),
+        "ce_steps_each": common.ce_steps(long_protocol()),
         "memory_analysis": memory_of(compiled),
         "peak_rss_MB": {
             "after_setup": rss_setup,
@@ -178,7 +179,7 @@ def bench_chunk_memory(chunks) -> dict:
     out = {}
     for remat_steps in chunks:
         loss = partial(_loss, model, params, remat_steps)
-        compiled, _ = bench.compile_aot(jax.value_and_grad(loss), values, batches)
+        compiled, _ = common.compile_aot(jax.value_and_grad(loss), values, batches)
         out[str(remat_steps)] = memory_of(compiled)["temp_MB"]
         log(f"chunk memory mh remat_steps {remat_steps}: {out[str(remat_steps)]:.1f} MB temp")
     return out
@@ -196,10 +197,10 @@ def bench_ratio(batch: int, chunks, rounds: int) -> dict:
         calls = {}
         for remat_steps in sorted({0, REMAT_STEPS}):
             loss = partial(_loss, model, params, remat_steps)
-            calls[f"forward_{remat_steps}"] = bench.compile_aot(loss, values, batches)[0]
+            calls[f"forward_{remat_steps}"] = common.compile_aot(loss, values, batches)[0]
         for remat_steps in chunks:
             loss = partial(_loss, model, params, remat_steps)
-            compiled, _ = bench.compile_aot(jax.value_and_grad(loss), values, batches)
+            compiled, _ = common.compile_aot(jax.value_and_grad(loss), values, batches)
             calls[f"value_and_grad_{remat_steps}"] = compiled
         times: dict[str, list[float]] = {k: [] for k in calls}
         for _ in range(rounds):
@@ -290,8 +291,8 @@ def main() -> None:
     results = {
         "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M"),
         "quick": args.quick,
-        "machine": bench.machine(),
-        "versions": bench.versions(),
+        "machine": common.machine(),
+        "versions": common.versions(),
         "default_remat_steps": REMAT_STEPS,
         "long": bench_long(),
         "chunk_memory": bench_chunk_memory(CHUNKS_QUICK if args.quick else CHUNKS),
