@@ -78,11 +78,18 @@ class MillardMTC:
         return self.model.initSystem()
 
     def simulate(
-        self, time_s: np.ndarray, l_m_m: np.ndarray, excitation: np.ndarray, *, trace: bool
+        self,
+        time_s: np.ndarray,
+        l_m_m: np.ndarray,
+        excitation: np.ndarray,
+        *,
+        trace: bool,
+        accuracy: float = ACCURACY,
     ) -> np.ndarray:
         """Run one contraction: ``l_m_m`` (m) linear between the sample times ``time_s`` (s),
         ``excitation`` held from each sample. With ``trace`` the MTC (tendon) force (N) is read
-        at every sample; without it only at the ends of the pieces (bare integration)."""
+        at every sample; without it only at the ends of the pieces (bare integration).
+        ``accuracy``: the integrator's (default :data:`ACCURACY`)."""
         cuts = breakpoints(l_m_m, excitation)
         state = None
         forces = []
@@ -99,7 +106,7 @@ class MillardMTC:
                 fresh.setTime(t_a)
                 fresh.setY(state.getY())
             manager = osim.Manager(self.model)
-            manager.setIntegratorAccuracy(ACCURACY)
+            manager.setIntegratorAccuracy(accuracy)
             manager.initialize(fresh)
             stops = time_s[a + 1 : b + 1] if trace else time_s[b : b + 1]
             for t in stops:

@@ -222,7 +222,14 @@ def breakpoints(l_m: np.ndarray, stimulation: np.ndarray) -> list[int]:
 
 
 def simulate(
-    model: str, c: Constants, time: np.ndarray, l_m: np.ndarray, stimulation: np.ndarray
+    model: str,
+    c: Constants,
+    time: np.ndarray,
+    l_m: np.ndarray,
+    stimulation: np.ndarray,
+    *,
+    rtol: float = RTOL,
+    atol: float = ATOL,
 ) -> np.ndarray:
     """MTC force ``F_see + F_pee`` (N) of one contraction at the sample times ``time`` (s).
 
@@ -232,6 +239,7 @@ def simulate(
       time: uniformly spaced sample times (s).
       l_m: MTC length at each sample (mm), linear in between.
       stimulation: gate in ``[0, 1]`` held from each sample to the next.
+      rtol, atol: LSODA's tolerances (default :data:`RTOL`, :data:`ATOL`).
     """
     make_rhs, n_states = _RHS[model]
     time, l_m, stimulation = (np.asarray(a, dtype=float) for a in (time, l_m, stimulation))
@@ -250,8 +258,8 @@ def simulate(
             y,
             method="LSODA",
             t_eval=time[a + 1 : b + 1],
-            rtol=RTOL,
-            atol=ATOL,
+            rtol=rtol,
+            atol=atol,
         )
         if not sol.success:
             raise RuntimeError(f"LSODA failed on [{t_a}, {t_b}] s: {sol.message}")

@@ -124,3 +124,18 @@ def versions() -> dict:
         except metadata.PackageNotFoundError:
             out[name] = None
     return out
+
+
+def accuracy_protocols() -> dict[str, list[tuple[str, mj.Protocol]]]:
+    """Protocols on which the baseline's force is compared, grouped by length (each group one
+    batch): the timing ramps and the Fig. 5B ramps with a 600 ms after-period."""
+    timing = [
+        (f"{v:+g} mm/s", p)
+        for v, p in zip(
+            spread_velocities(BASELINE_CONTRACTIONS),
+            isokinetic_protocols(BASELINE_CONTRACTIONS),
+            strict=True,
+        )
+    ]
+    fig5b = [(f"fig5b {k}", mj.isokinetic(r)) for k, r in mj.paper_ramps("fig5b").items()]
+    return {"ramps": timing, "fig5b": fig5b}

@@ -306,6 +306,7 @@ def tables(r: dict) -> str:
         for scheme, at in schemes.items()
     ]
     lines += _table(("model", "scheme", "dt (s)", "steps ratio", "forward speed-up"), rows)
+    lines += matched_table(r["matched_accuracy"])
     if r["skipped"]:
         lines += ["Skipped: " + "; ".join(r["skipped"]), ""]
     if r["notes"]:
@@ -316,3 +317,58 @@ def tables(r: dict) -> str:
     )
     lines.append("Versions: " + ", ".join(f"{k} {v}" for k, v in r["versions"].items() if v))
     return "\n".join(lines)
+
+
+def matched_table(matched: dict) -> list[str]:
+    """Each baseline's tolerances (seconds per contraction, largest error against its own
+    reference) and muscle_jax's speed-up at the matched one (``matched.study``)."""
+    limit = matched["documented_accuracy_pct_Fo"]
+    lines = [
+        f"At matched accuracy (benchmarks/matched.py): each baseline at the loosest tolerance "
+        f"within {limit:g} % F_o of its own converged solution, against muscle_jax at batch "
+        f"{COMPARE_BATCH} with the scheme and step that reach it at least cost",
+        "",
+    ]
+    sides = [(f"LSODA {m}", e) for m, e in matched["scipy"]["models"].items()]
+    if matched["opensim"]["available"]:
+        sides.append(("OpenSim (1 kHz trace)", matched["opensim"]))
+    rows = []
+    for name, e in sides:
+        for row in e["rows"]:
+            chosen = e["matched"] is not None and row["tolerance"] == e["matched"]["tolerance"]
+            rows.append(
+                _row(
+                    name,
+                    f"{row['tolerance']:g}" + (" (matched)" if chosen else ""),
+                    f"{row['seconds_per_contraction'] * 1e3:.3f}",
+                    f"{row['max_error_pct_Fo']:.4f}",
+                )
+            )
+        ours = e["muscle_jax"]
+        if ours is not None:
+            error = ours.get("max_error_pct_Fo")
+            rows.append(
+                _row(
+                    f"muscle_jax {ours.get('model', name.split()[-1])}",
+                    f"{ours['scheme']} at {ours['dt_s']:g} s",
+                    f"{ours['seconds_per_contraction'] * 1e3:.4f}",
+                    "-" if error is None else f"{error:.4f}",
+                )
+            )
+    header = ("solver", "tolerance", "ms per contraction", "max error (% F_o)")
+    lines += _table(header, rows)
+    speedups = [
+        f"{name}: {e['speedup']:.0f}"
+        for name, e in sides[: len(matched["scipy"]["models"])]
+        if e["speedup"] is not None
+    ]
+    opensim = matched["opensim"]
+    if opensim["available"] and opensim["speedup"] is not None:
+        speedups.append(
+            f"OpenSim: {opensim['speedup']['trace_1khz']:.0f} with a 1 kHz trace, "
+            f"{opensim['speedup']['bare_integration']:.0f} bare"
+        )
+    elif not opensim["available"]:
+        speedups.append(f"OpenSim not run ({opensim['reason']})")
+    lines += ["Speed-up at matched accuracy: " + "; ".join(speedups), ""]
+    return lines

@@ -33,6 +33,7 @@ from typing import Any
 import baseline_fit
 import baseline_scipy
 import jax
+import matched
 import numpy as np
 import work_precision
 from common import (
@@ -43,13 +44,13 @@ from common import (
     MODELS,
     ROOT,
     CompileClock,
+    accuracy_protocols,
     ce_steps,
     compile_aot,
     isokinetic_protocols,
     log,
     machine,
     repeat,
-    spread_velocities,
     versions,
 )
 from report import tables
@@ -107,17 +108,18 @@ def _forward_force(
     return mj.sweep(model, params, protocols, mesh=mesh, scheme=scheme, dt=dt).F
 
 
-def bench_schemes(accuracy: dict, budget_s: float, mesh) -> dict:
+def bench_schemes(accuracy: dict, budget_s: float, mesh, models: Sequence[str] = MODELS) -> dict:
     """Forward seconds at batch :data:`COMPARE_BATCH` (the isokinetic batch of
     :func:`bench_forward`) of backward Euler at its default dt and of every scheme at the step
     with which it reaches the documented accuracy on the paper's ramps (``accuracy``:
     :func:`work_precision.at_accuracy`), in the same run; per model and scheme, the dt, both
-    times and the speed-up (None where the scheme reaches the accuracy at no step measured)."""
+    times and the speed-up (None where the scheme reaches the accuracy at no step measured), for
+    each of ``models``."""
     protocols = mj.stack(isokinetic_protocols(COMPARE_BATCH))
     chosen = split_mesh(COMPARE_BATCH) if mesh is not None else None
     base_scheme, base_dt = work_precision.BASELINE
     out: dict[str, dict] = {}
-    for model in MODELS:
+    for model in models:
         params = mj.load_params(None, model=model)
 
         def timed(scheme: str, dt: float, model=model, params=params) -> float:
@@ -304,21 +306,6 @@ def _max_difference(forces: np.ndarray, reference: np.ndarray, labels: Sequence[
     diff = np.abs(np.asarray(forces) - np.asarray(reference))
     i, k = np.unravel_index(int(np.argmax(diff)), diff.shape)
     return {"N": float(diff[i, k]), "protocol": labels[i], "time_s": round(float(k * dt_s), 6)}
-
-
-def accuracy_protocols() -> dict[str, list[tuple[str, mj.Protocol]]]:
-    """Protocols on which the baseline's force is compared, grouped by length (each group one
-    batch): the timing ramps and the Fig. 5B ramps with a 600 ms after-period."""
-    timing = [
-        (f"{v:+g} mm/s", p)
-        for v, p in zip(
-            spread_velocities(BASELINE_CONTRACTIONS),
-            isokinetic_protocols(BASELINE_CONTRACTIONS),
-            strict=True,
-        )
-    ]
-    fig5b = [(f"fig5b {k}", mj.isokinetic(r)) for k, r in mj.paper_ramps("fig5b").items()]
-    return {"ramps": timing, "fig5b": fig5b}
 
 
 def _scipy_forces(model: str, c: baseline_scipy.Constants, protocols: Sequence[mj.Protocol]):
@@ -599,6 +586,15 @@ def run(quick: bool) -> dict:
         for model, by_scheme in schemes.items()
     }
     results["schemes_forward_1024"] = schemes
+    matched_accuracy = matched.study(schemes, budget)
+    results["speedup_vs_scipy_matched"] = {
+        m: e["speedup"] for m, e in matched_accuracy["scipy"]["models"].items()
+    }
+    opensim_matched = matched_accuracy["opensim"]
+    results["speedup_vs_opensim_matched"] = (
+        opensim_matched["speedup"] if opensim_matched["available"] else None
+    )
+    results["matched_accuracy"] = matched_accuracy
     results["runtime_s"] = time.perf_counter() - t0
     return results
 
