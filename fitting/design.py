@@ -64,6 +64,7 @@ from muscle_jax.datasets import Dataset, model_protocol, subject_muscle
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Params
+from muscle_jax.models.base import known_square_see
 from muscle_jax.params import (
     FRACTION,
     NEGATIVE,
@@ -150,6 +151,7 @@ def _batch(protocols: Sequence[Protocol], muscles: Sequence[Muscle], n: int) -> 
         scale=jnp.ones(len(protocols)),
         muscles=stacked,
         ids=("",) * len(protocols),
+        square_see=known_square_see(stacked),
     )
 
 

@@ -29,6 +29,7 @@ from muscle_jax.datasets import Dataset, model_protocol, subject_muscle
 from muscle_jax.elements import Muscle
 from muscle_jax.errors import MuscleJaxError
 from muscle_jax.models import Model, Params
+from muscle_jax.models.base import known_square_see
 from muscle_jax.protocols import Protocol
 from muscle_jax.schemes import DEFAULT_SCHEME
 from muscle_jax.sharding import gather
@@ -53,6 +54,9 @@ class TrialBatch:
       ids: trial ids (static).
       overrides: ``(subject id, element constants it overrides)`` of each subject with trials in
         the batch (static), for :func:`check_free_overrides`.
+      square_see: whether every trial's SEE exponent is 2 (static; None: not known), so that a
+        loss that takes the batch as an argument compiles that SEE path alone
+        (:func:`muscle_jax.simulate`'s ``square_see``).
     """
 
     protocols: Protocol
@@ -63,6 +67,7 @@ class TrialBatch:
     muscles: Muscle
     ids: tuple[str, ...]
     overrides: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    square_see: bool | None = None
 
     @property
     def n_samples(self) -> int:
@@ -73,7 +78,7 @@ class TrialBatch:
 jax.tree_util.register_dataclass(
     TrialBatch,
     data_fields=["protocols", "force", "mask", "weights", "scale", "muscles"],
-    meta_fields=["ids", "overrides"],
+    meta_fields=["ids", "overrides", "square_see"],
 )
 
 
@@ -145,6 +150,7 @@ def make_batches(
                 scale=jnp.asarray(scale),
                 muscles=stacked,
                 ids=tuple(t.id for t in group),
+                square_see=known_square_see(stacked),
                 overrides=tuple(
                     (sid, tuple(sorted(dataset.subjects[sid])))
                     for sid in sorted({t.subject for t in group if t.subject is not None})
@@ -230,7 +236,10 @@ def predict(
     (:func:`muscle_jax.simulate`).
     """
     p = batch_params(params, batch, values)
-    trace = sweep(model, p, batch.protocols, over="both", dt=dt, mesh=mesh, scheme=scheme)
+    square = None if "see_u" in values else batch.square_see
+    trace = sweep(
+        model, p, batch.protocols, over="both", dt=dt, mesh=mesh, scheme=scheme, square_see=square
+    )
     if not with_status:
         return trace.F
     real = batch.mask > 0

@@ -234,11 +234,13 @@ class Constants(NamedTuple):
     activation: tuple  # activation_factors over g h and over (1 - g) h
     filters: Filters  # per filter
     folded: Filters | None  # weighted by the amplitudes and summed (Dynamics.amplitudes), or None
-    square: Any  # square_see: one unbatched boolean
+    square: Any  # the SEE path: a Python bool, or square_see's unbatched boolean
 
 
-def sdirk2_constants(dynamics: Dynamics, p: Params, dt) -> Constants:
-    """The :class:`Constants` of SDIRK steps of ``dt`` seconds with the constants ``p``."""
+def sdirk2_constants(dynamics: Dynamics, p: Params, dt, square: bool | None = None) -> Constants:
+    """The :class:`Constants` of SDIRK steps of ``dt`` seconds with the constants ``p``;
+    ``square``: the SEE path where it is known before tracing (None: :func:`square_see`, a
+    ``lax.cond`` in every step)."""
     m = p.muscle
     g = GAMMA
     h1, h2 = g * dt, (1.0 - g) * dt
@@ -276,7 +278,7 @@ def sdirk2_constants(dynamics: Dynamics, p: Params, dt) -> Constants:
         activation=(activation_factors(m, h1), activation_factors(m, h2)),
         filters=filters,
         folded=folded,
-        square=square_see(m),
+        square=square_see(m) if square is None else square,
     )
 
 
@@ -368,5 +370,8 @@ def sdirk2_step(
         filters = stage2_history(c.filters, False, v1)(start + v2 * h1)
         return u2, v2, dynamics.with_effect(filters, v_ef2), jnp.maximum(r1, r2)
 
-    u, v, history, residual = lax.cond(c.square, lambda: stages(True), lambda: stages(False))
+    if isinstance(c.square, bool):
+        u, v, history, residual = stages(c.square)
+    else:
+        u, v, history, residual = lax.cond(c.square, lambda: stages(True), lambda: stages(False))
     return State(q=q2, l_ce=state.l_ce + u, dl=v * dt, history=history, residual=residual)

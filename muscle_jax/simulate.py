@@ -27,9 +27,17 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from muscle_jax.errors import ProtocolError
+from muscle_jax.errors import ParameterError, ProtocolError
 from muscle_jax.models import MODELS, Model, Params
-from muscle_jax.models.base import SOLVED, force_status, observe, solve_status
+from muscle_jax.models.base import (
+    SOLVED,
+    UNSOLVED,
+    force_status,
+    known_square_see,
+    observe,
+    solve_status,
+    square_see,
+)
 from muscle_jax.params import check_params
 from muscle_jax.protocols import Protocol, check_protocol
 from muscle_jax.schemes import DEFAULT_SCHEME, check_scheme, sdirk2_constants, sdirk2_step
@@ -161,23 +169,27 @@ def _remat_scan(interval, state, xs, chunk: int):
     )
 
 
-def _stepper(model: Model, scheme: str, params: Params, dt: float):
+def _stepper(model: Model, scheme: str, params: Params, dt: float, square: bool | None):
     """``(state, l_start, l_end, S, iterations) -> state``: one CE step of ``scheme`` from MTC
     length ``l_start`` to ``l_end`` (mm) with the constants ``params``, what the step takes of
-    them and ``dt`` alone computed here, once."""
+    them and ``dt`` alone computed here, once; ``square``: the SEE path, where it is known before
+    tracing (None: a ``lax.cond`` in every step)."""
     if scheme == "backward_euler":
         return lambda state, l_start, l_end, S, iterations: model.step(
-            params, state, l_end, S, dt, iterations
+            params, state, l_end, S, dt, iterations, square
         )
     if model.dynamics is None:
         raise ProtocolError(f"model {model.name!r} has no dynamics for the scheme {scheme!r}")
-    constants = sdirk2_constants(model.dynamics, params, dt)
+    constants = sdirk2_constants(model.dynamics, params, dt, square)
     return lambda state, l_start, l_end, S, iterations: sdirk2_step(
         model.dynamics, params, constants, state, l_start, l_end, S, dt, iterations
     )
 
 
-@partial(jax.jit, static_argnames=("model", "dt", "iterations", "dtype", "remat_steps", "scheme"))
+@partial(
+    jax.jit,
+    static_argnames=("model", "dt", "iterations", "dtype", "remat_steps", "scheme", "square"),
+)
 def _simulate(
     model: Model,
     params: Params,
@@ -187,6 +199,7 @@ def _simulate(
     dtype,
     remat_steps,
     scheme=DEFAULT_SCHEME,
+    square=None,
 ) -> Trace:
     params = _cast(params, dtype)
     time, l_m, stim = (
@@ -195,14 +208,17 @@ def _simulate(
     n_sub = substeps(protocol, dt)
     steps = jnp.arange(n_sub + 1, dtype=dtype) / n_sub
     fractions = (steps[:-1], steps[1:])
-    step = _stepper(model, scheme, params, dt)
+    step = _stepper(model, scheme, params, dt, square)
+    # A quadratic SEE declared where a contraction has another: every sample unsolved.
+    misdeclared = bool(square) & ~square_see(params.muscle)
 
     def solved(state):
         return state.residual, solve_status(params.muscle, state.residual, state.dl, dt)
 
     def observed(state, l_now, worst, code):
         outs = observe(model, params, state, l_now, dt)
-        return outs, worst, jnp.where(code == SOLVED, force_status(params.muscle, outs.F_see), code)
+        code = jnp.where(code == SOLVED, force_status(params.muscle, outs.F_see), code)
+        return outs, worst, jnp.where(misdeclared, UNSOLVED, code).astype(code.dtype)
 
     def interval(state, xs):
         l_start, l_end, S = xs
@@ -245,6 +261,7 @@ def simulate(
     dtype: Any = jnp.float64,
     remat_steps: int = REMAT_STEPS,
     scheme: str = DEFAULT_SCHEME,
+    square_see: bool | None = None,
 ) -> Trace:
     """Simulate one contraction of ``model`` with ``params`` driven by ``protocol``.
 
@@ -265,6 +282,11 @@ def simulate(
       scheme: ``"backward_euler"`` (default; first order) or ``"sdirk2"`` (two-stage SDIRK,
         second order, two scalar solves per step; :mod:`muscle_jax.schemes`, docs/numerics.md,
         "The SDIRK scheme").
+      square_see: whether the SEE exponent is 2 (the quadratic SEE, solved without ``log`` or
+        ``exp``), for a caller that knows it where ``params`` are traced (the fitting loss);
+        None (default): read from ``params`` where they are concrete, else decided in the
+        compiled program in every step. A ``True`` that ``params`` contradict raises where they
+        are concrete and marks every sample unsolved where they are traced.
 
     Raises :class:`~muscle_jax.errors.ParameterError` or
     :class:`~muscle_jax.errors.ProtocolError` for invalid inputs (checked where they are concrete,
@@ -286,4 +308,17 @@ def simulate(
         jnp.dtype(dtype),
         int(remat_steps),
         scheme,
+        see_path(params, square_see),
     )
+
+
+def see_path(params: Params, square_see: bool | None) -> bool | None:
+    """The SEE path a simulation compiles (:func:`simulate`'s ``square_see``): the caller's where
+    given, else :func:`~muscle_jax.models.base.known_square_see`; a ``True`` that concrete
+    ``params`` contradict raises :class:`~muscle_jax.errors.ParameterError`."""
+    known = known_square_see(params.muscle)
+    if square_see is None:
+        return known
+    if square_see and known is False:
+        raise ParameterError("square_see=True, but the SEE exponent see_u is not 2")
+    return bool(square_see)

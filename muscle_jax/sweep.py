@@ -29,6 +29,7 @@ from muscle_jax.simulate import (
     REMAT_STEPS,
     Trace,
     resolve_model,
+    see_path,
     simulate,
 )
 from muscle_jax.status import SolverStatus, solver_status
@@ -46,6 +47,7 @@ def sweep(
     remat_steps: int = REMAT_STEPS,
     mesh: Mesh | None = None,
     scheme: str = DEFAULT_SCHEME,
+    square_see: bool | None = None,
 ) -> Trace:
     """Simulate a batch with ``jax.vmap``: every leaf of the batched argument(s) has a leading axis.
 
@@ -54,6 +56,8 @@ def sweep(
         parameter set whose leaves are arrays, one protocol) or ``"both"`` (zipped, equal batch).
       remat_steps: CE steps per rematerialised chunk (:func:`muscle_jax.simulate`).
       scheme: the integration scheme (:func:`muscle_jax.simulate`).
+      square_see: whether every contraction's SEE exponent is 2 (:func:`muscle_jax.simulate`),
+        read from ``params`` before they are batched where it is None and they are concrete.
       mesh: a :class:`jax.sharding.Mesh` with an axis named ``"batch"``
         (:func:`muscle_jax.batch_mesh`): the batch is padded to a multiple of that axis's device
         count, split across the devices, and the padding dropped from the result
@@ -71,14 +75,15 @@ def sweep(
     # A Model is a NamedTuple of a name, a type and functions, all hashable, as lru_cache needs;
     # mypy cannot tell that of its Callable fields.
     key = cast(Hashable, model)
-    one = _one_contraction(key, dt, iterations, jnp.dtype(dtype), remat_steps, scheme)
+    square = see_path(params, square_see)
+    one = _one_contraction(key, dt, iterations, jnp.dtype(dtype), remat_steps, scheme, square)
     if mesh is None:
         return jax.vmap(one, in_axes=axes)(params, protocols)
     return sharded_vmap(one, axes, mesh, params, protocols)
 
 
 @functools.lru_cache(maxsize=64)
-def _one_contraction(model, dt, iterations, dtype, remat_steps, scheme):
+def _one_contraction(model, dt, iterations, dtype, remat_steps, scheme, square):
     """``(params, protocol) -> Trace`` with these options: one function object per set of
     options, so that a sharded sweep reuses its compiled program (:func:`sharded_vmap`)."""
 
@@ -92,6 +97,7 @@ def _one_contraction(model, dt, iterations, dtype, remat_steps, scheme):
             dtype=dtype,
             remat_steps=remat_steps,
             scheme=scheme,
+            square_see=square,
         )
 
     return one

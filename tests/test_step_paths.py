@@ -3,8 +3,6 @@ against the general power law (values and gradients, every SEE constant), the on
 forces against the filters they stand for, the early exit of the Newton loop against solving each
 contraction alone, and the batch predicates."""
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -185,13 +183,33 @@ def test_mixed_exponents_in_one_batch_equal_each_alone():
 
 
 @pytest.mark.parametrize("model", ["h", "mh", "ed"])
-def test_choosing_the_see_path_once_gives_the_per_step_choice(model):
-    # A caller that decides the path for a whole simulation (square=True or False) must get the
-    # result of the per-step decision (square=None), on either path.
+@pytest.mark.parametrize("scheme", ["backward_euler", "sdirk2"])
+def test_the_see_path_chosen_before_tracing_gives_the_per_step_choice(model, scheme):
+    # simulate reads the SEE path from concrete constants and compiles that path alone; traced
+    # constants keep the per-step cond; square_see=False compiles the general path alone.
     p = mj.load_params(None, model=model)
     proto = mj.isokinetic(mj.Ramp(-27.0, duration=0.05))
-    base = mj.MODELS[model]
-    per_step = mj.simulate(base, p, proto, dt=DT).F
-    for square in (True, False):
-        once = base._replace(step=functools.partial(base.step, square=square))
-        np.testing.assert_allclose(mj.simulate(once, p, proto, dt=DT).F, per_step, atol=1e-11)
+    dt = DT if scheme == "backward_euler" else 1e-3
+
+    def run(p, **kw):
+        return mj.simulate(model, p, proto, dt=dt, scheme=scheme, **kw).F
+
+    per_step = jax.jit(run)(p)
+    np.testing.assert_allclose(run(p), per_step, rtol=1e-12, atol=1e-11)
+    np.testing.assert_allclose(run(p, square_see=False), per_step, rtol=1e-12, atol=1e-11)
+    # Chosen once, the step has no cond on the path: fewer conds than the per-step choice.
+    once, per_step_jaxpr = jax.make_jaxpr(lambda: run(p))(), jax.make_jaxpr(run)(p)
+    conds = [str(jaxpr).count("cond[") for jaxpr in (once, per_step_jaxpr)]
+    assert conds[0] < conds[1], conds
+
+
+def test_a_quadratic_see_declared_against_the_constants_is_refused_or_unsolved():
+    p = mj.load_params(None, model="h")
+    p = p._replace(muscle=p.muscle._replace(see_u=2.2))
+    proto = mj.isokinetic(mj.Ramp(-27.0, duration=0.05))
+    with pytest.raises(mj.ParameterError, match="see_u is not 2"):
+        mj.simulate("h", p, proto, dt=DT, square_see=True)
+    traced = jax.jit(lambda p: mj.simulate("h", p, proto, dt=DT, square_see=True).status)(p)
+    assert np.all(np.asarray(traced) == mj.models.base.UNSOLVED)
+    honest = jax.jit(lambda p: mj.simulate("h", p, proto, dt=DT).status)(p)
+    assert np.all(np.asarray(honest) == mj.models.base.SOLVED)

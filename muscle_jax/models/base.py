@@ -22,7 +22,9 @@ from collections.abc import Callable
 from functools import partial
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from muscle_jax.activation import activation_step, active_state
@@ -210,6 +212,15 @@ def square_see(m: Muscle):
     return batch_all(lax.stop_gradient(m.see_u) == SQUARE_EXPONENT)
 
 
+def known_square_see(m: Muscle) -> bool | None:
+    """:func:`square_see` decided before tracing: whether every SEE exponent of ``m`` (one set or
+    a batch) is :data:`~muscle_jax.elements.SQUARE_EXPONENT` where they are concrete values;
+    None where they are traced (the choice is then made in the compiled program)."""
+    if isinstance(m.see_u, jax.core.Tracer):
+        return None
+    return bool(np.all(np.asarray(m.see_u) == SQUARE_EXPONENT))
+
+
 def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force, square=None):
     """Steps 1 and 2 above: the new ``q``, ``Q``, the solved CE length change ``dl`` (mm) and
     the ``|F_ce - F_see|`` (N) its solve ended with.
@@ -218,10 +229,10 @@ def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force, squ
     Where every contraction of the batch has a quadratic SEE (:func:`square_see`), the force
     balance is solved with ``see_force(..., square=True)``: the same values and derivatives, with
     no ``log`` or ``exp`` in the Newton iterations. With ``square=None`` that choice is a
-    ``lax.cond`` in every step; a caller that has made it once for a whole simulation, with
-    :func:`square_see`, passes ``square=True`` or ``False`` and saves the ``cond`` (about 6 % of a
-    step at batch 1024, 15 % at batch 16: XLA does not hoist the step's constant scalar work out
-    of a ``cond``'s branches).
+    ``lax.cond`` in every step; :func:`muscle_jax.simulate`, which makes it before tracing where
+    it can (:func:`known_square_see`), passes ``square=True`` or ``False`` and saves the ``cond``
+    (about 6 % of a step at batch 1024, 15 % at batch 16: XLA does not hoist the step's constant
+    scalar work out of a ``cond``'s branches) and the compilation of the other path.
     """
     m = p.muscle
     q = activation_step(m, state.q, S, dt)
