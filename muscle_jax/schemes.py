@@ -12,7 +12,8 @@ stage's CE length change, by the backward Euler step's root finder
 (:func:`muscle_jax.models.base.solve_stage`): the same bracket (``|v| <= V_BOUND l_oce``), NaN
 safety and implicit gradient. Stage 1 is a backward Euler step of ``g h``; stage 2 one of ``g h``
 from the point ``l_n + (1 - g) h v_1``. The stages use nothing of the previous step but its end
-state: a step that starts at a stimulation or ramp edge sees the input after the edge only.
+state: a step that starts at a stimulation or ramp edge sees the input after the edge only. (Its
+first stage's velocity, ``State.v_stage``, only starts the next step's first Newton solve.)
 
 The active state is advanced exactly to each stage's time (:func:`muscle_jax.activation.
 activation_step` over ``g h``, then over ``(1 - g) h``: ``S`` is held over a sample interval).
@@ -282,6 +283,13 @@ def sdirk2_constants(dynamics: Dynamics, p: Params, dt, square: bool | None = No
     )
 
 
+def sdirk2_start(state: State, dt) -> State:
+    """The state a simulation's first SDIRK step starts from: ``state`` with ``v_stage``, where
+    the first stage's solve of the next step starts, set to the CE velocity of its last step
+    (``state.dl / dt``; zero for a muscle at rest)."""
+    return state._replace(v_stage=state.dl / dt)
+
+
 def sdirk2_step(
     dynamics: Dynamics,
     p: Params,
@@ -344,7 +352,9 @@ def sdirk2_step(
             history = _plus(held1, _apply(folded, f.weight, dynamics.rates(p, Q1, v * per_l_oce)))
             return force(p, Q1, state.l_ce + u, v, history, v_ef1)
 
-        u1, r1 = solve_stage(m, l_m1, state.l_ce, v_n * h1, lo1, hi1, iterations, force1, square)
+        # Start: the velocity linear through the last step's v_1 (at g h before t_n) and v_n.
+        x0 = h1 * (v_n + (v_n - state.v_stage) * (g / (1.0 - g)))
+        u1, r1 = solve_stage(m, l_m1, state.l_ce, x0, lo1, hi1, iterations, force1, square)
         v1 = clamp(u1, lo1, hi1, u1 / h1)
         v_ef2 = v1 * per_l_oce
 
@@ -368,10 +378,14 @@ def sdirk2_step(
             u2, r2 = solve_stage(m, l_end, state.l_ce, u2, lo2, hi2, iterations, force_c2, square)
             v2 = clamp(u2, lo2, hi2, (u2 - start) / h1)
         filters = stage2_history(c.filters, False, v1)(start + v2 * h1)
-        return u2, v2, dynamics.with_effect(filters, v_ef2), jnp.maximum(r1, r2)
+        return u2, v2, dynamics.with_effect(filters, v_ef2), jnp.maximum(r1, r2), v1
 
     if isinstance(c.square, bool):
-        u, v, history, residual = stages(c.square)
+        u, v, history, residual, v1 = stages(c.square)
     else:
-        u, v, history, residual = lax.cond(c.square, lambda: stages(True), lambda: stages(False))
-    return State(q=q2, l_ce=state.l_ce + u, dl=v * dt, history=history, residual=residual)
+        u, v, history, residual, v1 = lax.cond(
+            c.square, lambda: stages(True), lambda: stages(False)
+        )
+    return State(
+        q=q2, l_ce=state.l_ce + u, dl=v * dt, history=history, residual=residual, v_stage=v1
+    )

@@ -40,7 +40,13 @@ from muscle_jax.models.base import (
 )
 from muscle_jax.params import check_params
 from muscle_jax.protocols import Protocol, check_protocol
-from muscle_jax.schemes import DEFAULT_SCHEME, check_scheme, sdirk2_constants, sdirk2_step
+from muscle_jax.schemes import (
+    DEFAULT_SCHEME,
+    check_scheme,
+    sdirk2_constants,
+    sdirk2_start,
+    sdirk2_step,
+)
 
 #: Default integration step (s). Halving it moves no force sample of the paper's protocols by more
 #: than 0.5 % F_o for any model (docs/numerics.md; ``python benchmarks/convergence.py``).
@@ -236,6 +242,8 @@ def _simulate(
         return state, observed(state, l_end, worst, code)
 
     state0 = model.init(params, l_m[0])
+    if scheme != "backward_euler":
+        state0 = sdirk2_start(state0, dt)
     xs = (l_m[:-1], l_m[1:], stim[:-1])
     chunk = chunk_samples(remat_steps, n_sub, l_m.shape[0] - 1)
     if chunk:

@@ -30,6 +30,7 @@ from muscle_jax.schemes import (
     exact_weight,
     psi,
     sdirk2_constants,
+    sdirk2_start,
     sdirk2_step,
 )
 
@@ -226,7 +227,8 @@ def test_folded_stages_give_the_per_filter_step(onset):
             state = sdirk2_step(dynamics, p, constants, state, *x, dt, 8)
             return state, state
 
-        return jax.lax.scan(one, EXPONENTIAL_DECAY.init(p, l_m[0]), xs)[1]
+        start = sdirk2_start(EXPONENTIAL_DECAY.init(p, l_m[0]), dt)
+        return jax.lax.scan(one, start, xs)[1]
 
     folded = sdirk2_constants(dynamics, p, dt)
     assert folded.folded is not None

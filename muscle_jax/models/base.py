@@ -74,6 +74,8 @@ class State(NamedTuple):
       history: the model's history state (empty for H).
       residual: ``|F_ce - F_see|`` that the last step's solve ended with (N;
         :func:`muscle_jax.numerics.solve_increasing_residual`).
+      v_stage: the CE velocity of the last step's first stage (mm/s; SDIRK, the start of the
+        next step's first solve), None for backward Euler.
     """
 
     q: jnp.ndarray
@@ -81,6 +83,7 @@ class State(NamedTuple):
     dl: jnp.ndarray
     history: Any
     residual: jnp.ndarray
+    v_stage: Any = None
 
 
 class Outputs(NamedTuple):
