@@ -78,6 +78,26 @@ def repeat(fn: Callable[[], Any], budget_s: float, min_repeats: int = 3) -> dict
     return {"min_s": min(times), "median_s": statistics.median(times), "repeats": len(times)}
 
 
+def repeat_interleaved(fns: dict[str, Callable[[], Any]], budget_s: float, min_repeats: int = 3):
+    """:func:`repeat` of several functions in turn, one call of each per round, at least
+    ``min_repeats`` rounds and until ``budget_s`` seconds per function are spent: a change of
+    the machine's speed during the measurement then reaches every function alike. Per name, the
+    minimum and median seconds of one call."""
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    while (
+        min(len(t) for t in times.values()) < min_repeats
+        or min(sum(t) for t in times.values()) < budget_s
+    ):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            times[name].append(time.perf_counter() - t0)
+    return {
+        name: {"min_s": min(t), "median_s": statistics.median(t), "repeats": len(t)}
+        for name, t in times.items()
+    }
+
+
 # --- protocols ---------------------------------------------------------------------------------
 
 

@@ -51,6 +51,7 @@ from common import (
     log,
     machine,
     repeat,
+    repeat_interleaved,
     versions,
 )
 from report import tables
@@ -112,37 +113,36 @@ def bench_schemes(accuracy: dict, budget_s: float, mesh, models: Sequence[str] =
     """Forward seconds at batch :data:`COMPARE_BATCH` (the isokinetic batch of
     :func:`bench_forward`) of backward Euler at its default dt and of every scheme at the step
     with which it reaches the documented accuracy on the paper's ramps (``accuracy``:
-    :func:`work_precision.at_accuracy`), in the same run; per model and scheme, the dt, both
-    times and the speed-up (None where the scheme reaches the accuracy at no step measured), for
-    each of ``models``."""
+    :func:`work_precision.at_accuracy`), timed in turn (:func:`common.repeat_interleaved`); per
+    model and scheme, the dt, both times and the speed-up (None where the scheme reaches the
+    accuracy at no step measured), for each of ``models``."""
     protocols = mj.stack(isokinetic_protocols(COMPARE_BATCH))
     chosen = split_mesh(COMPARE_BATCH) if mesh is not None else None
-    base_scheme, base_dt = work_precision.BASELINE
+    base = work_precision.BASELINE
     out: dict[str, dict] = {}
     for model in models:
         params = mj.load_params(None, model=model)
-
-        def timed(scheme: str, dt: float, model=model, params=params) -> float:
+        chosen_steps = {(scheme, at["dt_s"]) for scheme, at in accuracy[model].items() if at}
+        calls = {}
+        for scheme, dt in sorted({base, *chosen_steps}):
             run = partial(_forward_force, model, chosen, scheme=scheme, dt=dt)
             compiled, _ = compile_aot(run, params, protocols)
-            seconds = repeat(partial(compiled, params, protocols), budget_s)["min_s"]
-            log(f"forward {model} batch {COMPARE_BATCH}, {scheme} at dt {dt:g} s: {seconds:.4g} s")
-            return seconds
-
-        base = timed(base_scheme, base_dt)
-        out[model] = {}
-        for scheme, at in accuracy[model].items():
-            if at is None:
-                out[model][scheme] = None
-                continue
-            seconds = base if (scheme, at["dt_s"]) == (base_scheme, base_dt) else None
-            seconds = timed(scheme, at["dt_s"]) if seconds is None else seconds
-            out[model][scheme] = {
+            calls[f"{scheme} {dt:g}"] = partial(compiled, params, protocols)
+        seconds = {k: v["min_s"] for k, v in repeat_interleaved(calls, budget_s).items()}
+        for key, value in seconds.items():
+            log(f"forward {model} batch {COMPARE_BATCH}, {key} s: {value:.4g} s")
+        base_s = seconds[f"{base[0]} {base[1]:g}"]
+        out[model] = {
+            scheme: None
+            if at is None
+            else {
                 "dt_s": at["dt_s"],
-                "seconds": seconds,
-                "backward_euler_seconds": base,
-                "speedup": base / seconds,
+                "seconds": seconds[f"{scheme} {at['dt_s']:g}"],
+                "backward_euler_seconds": base_s,
+                "speedup": base_s / seconds[f"{scheme} {at['dt_s']:g}"],
             }
+            for scheme, at in accuracy[model].items()
+        }
     return out
 
 
