@@ -178,11 +178,14 @@ def _remat_scan(interval, state, xs, chunk: int):
 def _stepper(model: Model, scheme: str, params: Params, dt: float, square: bool | None):
     """``(state, l_start, l_end, S, iterations) -> state``: one CE step of ``scheme`` from MTC
     length ``l_start`` to ``l_end`` (mm) with the constants ``params``, what the step takes of
-    them and ``dt`` alone computed here, once; ``square``: the SEE path, where it is known before
-    tracing (None: a ``lax.cond`` in every step)."""
+    them and ``dt`` alone computed here, once; ``square``: the SEE path of the SDIRK step, where
+    it is known before tracing (None: a ``lax.cond`` in every step). Backward Euler keeps its
+    per-step ``cond`` whatever ``square`` says: with its path fixed before tracing, MH's
+    forward-mode gradient ran 2.5 to 3 times slower (docs/numerics.md, "The SEE path, chosen
+    before tracing")."""
     if scheme == "backward_euler":
         return lambda state, l_start, l_end, S, iterations: model.step(
-            params, state, l_end, S, dt, iterations, square
+            params, state, l_end, S, dt, iterations
         )
     if model.dynamics is None:
         raise ProtocolError(f"model {model.name!r} has no dynamics for the scheme {scheme!r}")

@@ -185,8 +185,8 @@ def test_mixed_exponents_in_one_batch_equal_each_alone():
 @pytest.mark.parametrize("model", ["h", "mh", "ed"])
 @pytest.mark.parametrize("scheme", ["backward_euler", "sdirk2"])
 def test_the_see_path_chosen_before_tracing_gives_the_per_step_choice(model, scheme):
-    # simulate reads the SEE path from concrete constants and compiles that path alone; traced
-    # constants keep the per-step cond; square_see=False compiles the general path alone.
+    # simulate reads the SEE path from concrete constants and the SDIRK step compiles that path
+    # alone; traced constants keep the per-step cond; square_see=False: the general path.
     p = mj.load_params(None, model=model)
     proto = mj.isokinetic(mj.Ramp(-27.0, duration=0.05))
     dt = DT if scheme == "backward_euler" else 1e-3
@@ -197,10 +197,13 @@ def test_the_see_path_chosen_before_tracing_gives_the_per_step_choice(model, sch
     per_step = jax.jit(run)(p)
     np.testing.assert_allclose(run(p), per_step, rtol=1e-12, atol=1e-11)
     np.testing.assert_allclose(run(p, square_see=False), per_step, rtol=1e-12, atol=1e-11)
-    # Chosen once, the step has no cond on the path: fewer conds than the per-step choice.
+    # Chosen once, the SDIRK step has no cond on the path; backward Euler keeps its own.
     once, per_step_jaxpr = jax.make_jaxpr(lambda: run(p))(), jax.make_jaxpr(run)(p)
     conds = [str(jaxpr).count("cond[") for jaxpr in (once, per_step_jaxpr)]
-    assert conds[0] < conds[1], conds
+    if scheme == "sdirk2":
+        assert conds[0] < conds[1], conds
+    else:
+        assert conds[0] == conds[1], conds
 
 
 def test_a_quadratic_see_declared_against_the_constants_is_refused_or_unsolved():

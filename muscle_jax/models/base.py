@@ -232,10 +232,11 @@ def implicit_step(p: Params, state: State, l_m, S, dt, iterations, ce_force, squ
     Where every contraction of the batch has a quadratic SEE (:func:`square_see`), the force
     balance is solved with ``see_force(..., square=True)``: the same values and derivatives, with
     no ``log`` or ``exp`` in the Newton iterations. With ``square=None`` that choice is a
-    ``lax.cond`` in every step; :func:`muscle_jax.simulate`, which makes it before tracing where
-    it can (:func:`known_square_see`), passes ``square=True`` or ``False`` and saves the ``cond``
-    (about 6 % of a step at batch 1024, 15 % at batch 16: XLA does not hoist the step's constant
-    scalar work out of a ``cond``'s branches) and the compilation of the other path.
+    ``lax.cond`` in every step; a caller that has made it once for a whole simulation, with
+    :func:`square_see` or :func:`known_square_see`, passes ``square=True`` or ``False`` and saves
+    the ``cond`` (about 6 % of a step at batch 1024, 15 % at batch 16: XLA does not hoist the
+    step's constant scalar work out of a ``cond``'s branches). :func:`muscle_jax.simulate` keeps
+    the ``cond`` for backward Euler (docs/numerics.md, "The SEE path, chosen before tracing").
     """
     m = p.muscle
     q = activation_step(m, state.q, S, dt)
