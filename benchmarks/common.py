@@ -3,6 +3,7 @@ protocols they time (the paper's 0.35 s ramps at velocities spread over the rang
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import statistics
@@ -17,6 +18,7 @@ import jax
 import numpy as np
 
 import muscle_jax as mj
+from muscle_jax.files import write_text_atomic
 from muscle_jax.simulate import DEFAULT_DT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,6 +98,14 @@ def repeat_interleaved(fns: dict[str, Callable[[], Any]], budget_s: float, min_r
         name: {"min_s": min(t), "median_s": statistics.median(t), "repeats": len(t)}
         for name, t in times.items()
     }
+
+
+def emit_json(document: dict, out: Path | None) -> None:
+    """``document`` as JSON on stdout, and written atomically to ``out`` where given."""
+    text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+    if out is not None:
+        write_text_atomic(out, text)
+    sys.stdout.write(text)
 
 
 # --- protocols ---------------------------------------------------------------------------------

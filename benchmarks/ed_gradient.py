@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
-import sys
 from pathlib import Path
 
 import common
@@ -28,7 +26,6 @@ import run as bench
 
 import fitting
 import muscle_jax as mj
-from muscle_jax.files import write_text_atomic
 from muscle_jax.sharding import split_mesh
 
 MODEL = "ed"
@@ -72,10 +69,7 @@ def main() -> None:
         entry = measure(batch, args.budget)
         common.log(f"batch {batch}: {entry['ratio']:.2f} x the forward time")
         results["batches"].append(entry)
-    document = json.dumps(results, indent=2, allow_nan=False) + "\n"
-    if args.out is not None:
-        write_text_atomic(args.out, document)
-    sys.stdout.write(document)
+    common.emit_json(results, args.out)
 
 
 if __name__ == "__main__":

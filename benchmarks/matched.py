@@ -25,8 +25,6 @@ accuracy against its own converged solution. ``run.py`` includes this study (``m
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -34,10 +32,17 @@ from typing import Any
 import baseline_scipy
 import numpy as np
 import work_precision
-from common import COMPARE_BATCH, accuracy_protocols, log, machine, repeat, versions
+from common import (
+    COMPARE_BATCH,
+    accuracy_protocols,
+    emit_json,
+    log,
+    machine,
+    repeat,
+    versions,
+)
 
 import muscle_jax as mj
-from muscle_jax.files import write_text_atomic
 from muscle_jax.params import params_to_values
 
 #: LSODA's relative tolerances, loosest first; ``atol = rtol * ATOL_RATIO``.
@@ -238,11 +243,9 @@ def main() -> None:
     accuracy = {m: {args.scheme: {"dt_s": args.dt}} for m in SCIPY_MODELS}
     mesh = mj.batch_mesh()
     forward = bench_schemes(accuracy, args.budget, mesh, models=SCIPY_MODELS)
-    document = {"machine": machine(), "versions": versions(), **study(forward, args.budget)}
-    text = json.dumps(document, indent=2, allow_nan=False) + "\n"
-    if args.out is not None:
-        write_text_atomic(args.out, text)
-    sys.stdout.write(text)
+    emit_json(
+        {"machine": machine(), "versions": versions(), **study(forward, args.budget)}, args.out
+    )
 
 
 if __name__ == "__main__":
