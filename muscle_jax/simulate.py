@@ -327,6 +327,8 @@ def see_path(params: Params, square_see: bool | None) -> bool | None:
     """The SEE path a simulation compiles (:func:`simulate`'s ``square_see``): the caller's where
     given, else :func:`~muscle_jax.models.base.known_square_see`; a ``True`` that concrete
     ``params`` contradict raises :class:`~muscle_jax.errors.ParameterError`."""
+    if not (square_see is None or isinstance(square_see, bool)):
+        raise ParameterError(f"square_see must be True, False or None, got {square_see!r}")
     known = known_square_see(params.muscle)
     if square_see is None:
         return known

@@ -212,6 +212,8 @@ def test_a_quadratic_see_declared_against_the_constants_is_refused_or_unsolved()
     proto = mj.isokinetic(mj.Ramp(-27.0, duration=0.05))
     with pytest.raises(mj.ParameterError, match="see_u is not 2"):
         mj.simulate("h", p, proto, dt=DT, square_see=True)
+    with pytest.raises(mj.ParameterError, match="True, False or None"):
+        mj.simulate("h", p, proto, dt=DT, square_see="yes")
     traced = jax.jit(lambda p: mj.simulate("h", p, proto, dt=DT, square_see=True).status)(p)
     assert np.all(np.asarray(traced) == mj.models.base.UNSOLVED)
     honest = jax.jit(lambda p: mj.simulate("h", p, proto, dt=DT).status)(p)
