@@ -5,12 +5,15 @@
 The same measurement as ``run.py``'s ``bench_gradient`` for the ED model alone, at any batch:
 the fitting loss over ``n`` isokinetic contractions (``run.gradient_dataset``, 0.35 s, the MH
 model's force plus noise), with ED's free constants ``A, B, C, D, xi_ec`` (``run.FREE``), in
-reverse mode (what ``fitting.gradients`` takes for 5 free constants), timed by
+the gradient mode ``fitting.fit`` takes (``auto``: forward mode up to 256 contractions per device,
+reverse mode beyond; ``fitting.gradients.gradient_mode``) and, where that is forward mode, in
+reverse mode too, timed by
 ``run._gradient_cost`` (after compilation, minimum of at least 3 calls and until ``--budget``
 seconds). As in ``run.py``, the batch is split across the CPU devices where
 ``muscle_jax.sharding.split_mesh`` splits it. Prints one JSON document (machine, load average
 from ``os.getloadavg`` before and after each batch, and per batch the loss and value-and-gradient
-seconds and their ratio) and writes it to ``FILE`` if given.
+seconds and their ratio, with reverse mode's under ``reverse``) and writes it to ``FILE`` if
+given.
 """
 
 from __future__ import annotations
@@ -37,17 +40,20 @@ def measure(batch: int, budget_s: float) -> dict:
     params = mj.load_params(None, model=MODEL)
     batches = fitting.make_batches(bench.gradient_dataset(batch), params)
     mesh = split_mesh(batch) if len(jax.devices()) > 1 else None
-    cost = bench._gradient_cost(MODEL, params, batches, budget_s, mesh, "reverse")
-    return {
+    cost = bench._gradient_cost(MODEL, params, batches, budget_s, mesh, "auto")
+    entry = {
         "batch": batch,
         "devices": 1 if mesh is None else len(jax.devices()),
-        "load_before": load_before,
-        "load_after": os.getloadavg(),
+        "mode": cost["mode"],
         "forward_s": cost["loss_s"]["min_s"],
         "value_and_grad_s": cost["value_and_grad_s"]["min_s"],
         "ratio": cost["ratio"],
         "detail": cost,
     }
+    if cost["mode"] != "reverse":
+        entry["reverse"] = bench._gradient_cost(MODEL, params, batches, budget_s, mesh, "reverse")
+    entry["load_before"], entry["load_after"] = load_before, os.getloadavg()
+    return entry
 
 
 def main() -> None:
@@ -67,7 +73,8 @@ def main() -> None:
     }
     for batch in args.batches:
         entry = measure(batch, args.budget)
-        common.log(f"batch {batch}: {entry['ratio']:.2f} x the forward time")
+        reverse = f", reverse mode {entry['reverse']['ratio']:.2f} x" if "reverse" in entry else ""
+        common.log(f"batch {batch} ({entry['mode']} mode): {entry['ratio']:.2f} x{reverse}")
         results["batches"].append(entry)
     common.emit_json(results, args.out)
 

@@ -58,7 +58,8 @@ from report import tables
 
 import fitting
 import muscle_jax as mj
-from fitting.gradients import gradient_mode, value_and_grad
+from fitting.gradients import gradient_mode, tangent_group, value_and_grad
+from fitting.loss import contractions_per_device
 from fitting.optimize import evaluate
 from muscle_jax.datasets import (
     Dataset,
@@ -254,14 +255,17 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
     x = jax.numpy.asarray([params_to_values(params)[name] for name in FREE[model]])
     f_value, compile_value = compile_aot(partial(_loss, model, params, mesh), x, batches)
 
+    contractions = contractions_per_device(batches, mesh)
+
     def vg(y, b):
-        return value_and_grad(lambda z: _loss(model, params, mesh, z, b), mode)(y)
+        return value_and_grad(lambda z: _loss(model, params, mesh, z, b), mode, contractions)(y)
 
     f_grad, compile_grad = compile_aot(vg, x, batches)
     forward = repeat(partial(f_value, x, batches), budget_s)
     both = repeat(partial(f_grad, x, batches), budget_s)
     return {
-        "mode": gradient_mode(mode, len(x)),
+        "mode": gradient_mode(mode, len(x), contractions),
+        "tangent_group": tangent_group(len(x), contractions, jax.default_backend()),
         "loss_s": forward,
         "value_and_grad_s": both,
         "compile_loss_s": compile_value,
@@ -273,7 +277,8 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
 def bench_gradient(budget_s: float, mesh, batch: int = GRADIENT_BATCH) -> dict:
     """Value and gradient of the fitting loss over ``batch`` contractions, against the loss
     value alone (the forward simulation plus the loss), per model, as ``fitting.fit`` runs it from
-    the command: in its gradient mode (``auto``: forward mode for up to 4 free constants) and
+    the command: in its gradient mode (``auto``, :func:`fitting.gradients.gradient_mode`: forward
+    mode for up to 4 free constants, and for more at up to 256 contractions per device) and
     with the batch where :func:`muscle_jax.sharding.split_mesh` puts it; and in reverse mode
     (``reverse``, where ``auto`` takes forward mode)."""
     dataset = gradient_dataset(batch)

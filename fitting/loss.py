@@ -32,7 +32,7 @@ from muscle_jax.models import Model, Params
 from muscle_jax.models.base import known_square_see
 from muscle_jax.protocols import Protocol
 from muscle_jax.schemes import DEFAULT_SCHEME
-from muscle_jax.sharding import gather
+from muscle_jax.sharding import check_mesh, gather
 from muscle_jax.simulate import DEFAULT_DT
 from muscle_jax.sweep import sweep
 
@@ -249,6 +249,15 @@ def predict(
         status=jnp.where(real, trace.status, 0).astype(trace.status.dtype),
     )
     return trace.F, record
+
+
+def contractions_per_device(batches: Sequence[TrialBatch], mesh: Mesh | None = None) -> int:
+    """The most contractions one device simulates at a time in a loss over ``batches``: the
+    largest batch's trials, split across ``mesh``'s devices (padded to a multiple of their number,
+    as :func:`muscle_jax.sweep` pads them); what :func:`fitting.gradients.value_and_grad` takes
+    as ``contractions``."""
+    devices = 1 if mesh is None else check_mesh(mesh)
+    return max(-(-int(b.force.shape[0]) // devices) for b in batches)
 
 
 def residuals(

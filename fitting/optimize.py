@@ -35,7 +35,14 @@ from tqdm.auto import tqdm
 from fitting.checkpoints import Loop, fingerprint, load_checkpoint, save_checkpoint
 from fitting.gradients import value_and_grad
 from fitting.least_squares import MAX_REJECTIONS, LMState, lm_init, lm_step, lm_tolerance
-from fitting.loss import TrialBatch, anonymous, check_free_overrides, errors_of, weighted_loss
+from fitting.loss import (
+    TrialBatch,
+    anonymous,
+    check_free_overrides,
+    contractions_per_device,
+    errors_of,
+    weighted_loss,
+)
 from fitting.transforms import Transform, make_transform
 from fitting.uncertainty import Uncertainty, simulate_with_jacobian, uncertainty
 from muscle_jax.errors import MuscleJaxError
@@ -276,13 +283,14 @@ def evaluate(
 def _value_and_grad(
     Z, *, params, batches, model, transform: Transform, dt, mesh=None, scheme=DEFAULT_SCHEME
 ):
-    """Loss and gradient at every start's ``z`` (leading axis), in forward mode for up to
-    :data:`~fitting.gradients.FORWARD_MODE_MAX_FREE` free constants and in reverse mode beyond
-    (:mod:`fitting.gradients`), compiled once per model, free constants, batch shapes, ``dt``,
-    mesh and scheme: the parameter values, the data and the transform's scales (which come from
-    the start values) are arguments, and the trial ids (static in a
-    :class:`~fitting.loss.TrialBatch`, unused by the loss) are blanked, so a second fit of the same
-    shape, from any start and on any trials, reuses the compiled function."""
+    """Loss and gradient at every start's ``z`` (leading axis), in the gradient mode that
+    :func:`fitting.gradients.gradient_mode` chooses for the free constants and the contractions
+    each device simulates (every start's, :func:`fitting.loss.contractions_per_device`),
+    compiled once per model, free constants, batch shapes, ``dt``, mesh and scheme: the parameter
+    values, the data and the transform's scales (which come from the start values) are arguments,
+    and the trial ids (static in a :class:`~fitting.loss.TrialBatch`, unused by the loss) are
+    blanked, so a second fit of the same shape, from any start and on any trials, reuses the
+    compiled function."""
     scales = jnp.asarray(transform.scales, float)
     return _compiled_value_and_grad(
         Z,
@@ -306,7 +314,8 @@ def _compiled_value_and_grad(Z, scales, *, params, batches, model, names, kinds,
         values = dict(zip(names, transform.to_values(z), strict=True))
         return weighted_loss(model, params, batches, values, dt=dt, mesh=mesh, scheme=scheme)
 
-    return jax.vmap(value_and_grad(loss_fn))(Z)
+    contractions = Z.shape[0] * contractions_per_device(batches, mesh)
+    return jax.vmap(value_and_grad(loss_fn, contractions=contractions))(Z)
 
 
 @functools.lru_cache(maxsize=16)

@@ -1,6 +1,8 @@
 """Forward- and reverse-mode value and gradient of the fitting loss agree, and with central
 finite differences."""
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +10,15 @@ import pytest
 
 import muscle_jax as mj
 from fitting import make_batches, make_transform, weighted_loss
-from fitting.gradients import FORWARD_MODE_MAX_FREE, gradient_mode, value_and_grad
+from fitting.gradients import (
+    FORWARD_MODE_MAX_CONTRACTIONS,
+    FORWARD_MODE_MAX_FREE,
+    TANGENT_VALUES_PER_PASS,
+    gradient_mode,
+    tangent_group,
+    value_and_grad,
+)
+from fitting.loss import contractions_per_device
 from muscle_jax.datasets import Dataset, Trial
 from muscle_jax.params import params_to_values, with_values
 
@@ -89,12 +99,50 @@ def test_forward_mode_maps_over_starts(compiled):
         np.testing.assert_allclose(np.asarray(g[k]), np.asarray(g_k), rtol=1e-9)
 
 
-def test_auto_mode_takes_forward_mode_for_few_free_constants():
+def test_auto_mode_takes_forward_mode_for_few_free_constants_or_few_contractions():
     assert gradient_mode("auto", 1) == "forward"
     assert gradient_mode("auto", FORWARD_MODE_MAX_FREE) == "forward"
     assert gradient_mode("auto", FORWARD_MODE_MAX_FREE + 1) == "reverse"
+    many = FORWARD_MODE_MAX_FREE + 1
+    assert gradient_mode("auto", many, FORWARD_MODE_MAX_CONTRACTIONS) == "forward"
+    assert gradient_mode("auto", many, FORWARD_MODE_MAX_CONTRACTIONS + 1) == "reverse"
+    assert gradient_mode("auto", FORWARD_MODE_MAX_FREE, 10**6) == "forward"
     assert gradient_mode("reverse", 1) == "reverse"
     assert gradient_mode("forward", 9) == "forward"
+    assert gradient_mode("forward", 9, 10**6) == "forward"
+
+
+def test_tangents_go_in_two_passes_only_where_two_fit_the_cheap_size():
+    n = FORWARD_MODE_MAX_FREE + 1  # 5
+    # 16 contractions: 4 tangents per pass fit 64 values, 2 passes carry 5.
+    assert tangent_group(n, 16, "cpu") == TANGENT_VALUES_PER_PASS // 16 == 4
+    # One pass of all 5 already fits; 32 contractions would need 3 passes of 2: one pass.
+    assert tangent_group(n, TANGENT_VALUES_PER_PASS // n, "cpu") == n
+    assert tangent_group(n, 32, "cpu") == n
+    assert tangent_group(n, 10**4, "cpu") == n
+    # Few free constants, an unknown batch, or another platform: one pass.
+    assert tangent_group(FORWARD_MODE_MAX_FREE, 32, "cpu") == FORWARD_MODE_MAX_FREE
+    assert tangent_group(n, None, "cpu") == n
+    assert tangent_group(n, 16, "gpu") == n
+
+
+def test_forward_mode_in_two_passes_gives_the_reverse_mode_gradient(compiled):
+    loss, z, reverse, _ = compiled("ed")
+    # Claiming 16 contractions per device: on the CPU the 5 tangents go in passes of 4 and 1.
+    group = tangent_group(z.shape[0], 16, jax.default_backend())
+    assert group == (4 if jax.default_backend() == "cpu" else z.shape[0])
+    f, g = jax.jit(value_and_grad(loss, "forward", contractions=16))(z)
+    f_rev, g_rev = reverse(z)
+    assert float(f) == pytest.approx(float(f_rev), rel=1e-14)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_rev), rtol=1e-9, atol=0)
+
+
+def test_contractions_per_device_is_the_largest_batch_split_across_the_mesh():
+    batches = [SimpleNamespace(force=np.zeros((n, 7))) for n in (3, 5)]
+    assert contractions_per_device(batches) == 5
+    devices = len(jax.devices())
+    assert contractions_per_device(batches, mj.batch_mesh()) == -(-5 // devices)
+    assert contractions_per_device(batches, mj.batch_mesh(1)) == 5
 
 
 def test_an_unknown_mode_is_refused():
