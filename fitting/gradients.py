@@ -38,7 +38,8 @@ FORWARD_MODE_MAX_CONTRACTIONS = 256
 #: Most tangent values one device carries per simulated quantity in one forward-mode pass on the
 #: CPU before a pass costs about 2.5 times as much (measured for every model: ED's value and
 #: gradient over 16 contractions 0.006 s with 4 tangents, 0.015 s with 5; over 12 with 5, 0.006
-#: s; 8 with 8, 0.006 s, with 9, 0.012 s; XLA's CPU code for arrays past 512 bytes of float64).
+#: s; 8 with 8, 0.006 s, with 9, 0.012 s). The compiled programs differ only in their shapes; the
+#: cause, somewhere in XLA's CPU code generation, was not found.
 TANGENT_VALUES_PER_PASS = 64
 #: The modes :func:`value_and_grad` accepts.
 MODES = ("auto", "forward", "reverse")
