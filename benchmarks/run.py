@@ -250,7 +250,8 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
     SEE path (``models.base.square_see``) at compile time, which made ED's value and gradient
     14 % cheaper than with the batches passed at batch 16 and 28 % at batch 1024, and so its
     ratio over the loss (passed) as much lower than like for like (docs/numerics.md, "ED's
-    reverse-mode cost against the target of 4").
+    value and gradient against the target of 4"). The two are timed in turn
+    (:func:`common.repeat_interleaved`), so that a change of the machine's speed reaches both.
     """
     x = jax.numpy.asarray([params_to_values(params)[name] for name in FREE[model]])
     f_value, compile_value = compile_aot(partial(_loss, model, params, mesh), x, batches)
@@ -261,8 +262,11 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
         return value_and_grad(lambda z: _loss(model, params, mesh, z, b), mode, contractions)(y)
 
     f_grad, compile_grad = compile_aot(vg, x, batches)
-    forward = repeat(partial(f_value, x, batches), budget_s)
-    both = repeat(partial(f_grad, x, batches), budget_s)
+    timed = repeat_interleaved(
+        {"loss": partial(f_value, x, batches), "value_and_grad": partial(f_grad, x, batches)},
+        budget_s,
+    )
+    forward, both = timed["loss"], timed["value_and_grad"]
     return {
         "mode": gradient_mode(mode, len(x), contractions),
         "tangent_group": tangent_group(len(x), contractions, jax.default_backend()),
