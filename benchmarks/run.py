@@ -267,9 +267,14 @@ def _gradient_cost(model: str, params: mj.Params, batches: list, budget_s: float
         budget_s,
     )
     forward, both = timed["loss"], timed["value_and_grad"]
+    chosen = gradient_mode(mode, len(x), contractions)
     return {
-        "mode": gradient_mode(mode, len(x), contractions),
-        "tangent_group": tangent_group(len(x), contractions, jax.default_backend()),
+        "mode": chosen,
+        "tangent_group": (
+            tangent_group(len(x), contractions, jax.default_backend())
+            if chosen == "forward"
+            else None
+        ),
         "loss_s": forward,
         "value_and_grad_s": both,
         "compile_loss_s": compile_value,
